@@ -140,13 +140,15 @@ def render(scene: Scene, frames: int, width: int, height: int) -> list[np.ndarra
 
 def actions(scene: Scene, frames: int) -> np.ndarray:
     """float32 (T, 11) RT-1 actions: the gripper's next displacement (x, y), gripper closed
-    while pushing, mode 0 (arm) throughout; a little noise as a teleoperator would make."""
+    while pushing, mode 0 (continue) and 1 on the last step (terminate; docs/actions.md); a
+    little noise as a teleoperator would make."""
     gripper, _ = _trajectory(scene, frames)
     delta = np.diff(gripper, axis=0, append=gripper[-1:])
     out = np.zeros((frames, len(ACTION_NAMES)), np.float32)
     out[:, 0:2] = delta * 0.5  # metres on a 0.5 m table
     out[:, 5] = _rng(scene.name + "/yaw").normal(0.0, 0.01, frames)
     out[frames // 3 :, 6] = 1.0
+    out[-1, 10] = 1.0
     return out
 
 

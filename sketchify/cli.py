@@ -22,6 +22,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("inspect", "sketchify.commands.inspect", "list formats, topics and episodes of recordings"),
     ("relabel", "sketchify.commands.relabel", "recordings -> sketch-goal WebDataset shards"),
     ("preview", "sketchify.commands.preview", "contact sheet of relabelled shards"),
+    ("export", "sketchify.commands.export", "relabelled shards -> a LeRobot v3.0 dataset"),
     ("translate", "sketchify.commands.translate", "images -> line sketches with the translator T"),
     ("finetune-gan", "sketchify.commands.finetune_gan", "fine-tune the translator on image/sketch pairs"),
     ("sim", "sketchify.commands.sim", "PyBullet tabletop: record demonstrations, sketch pairs"),

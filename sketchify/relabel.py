@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -126,6 +127,15 @@ class RecordingPlan:
     path: str
     natural: str  # the id prefix the reader gives: safe_id(stem)
     prefix: str  # the key prefix used in the shards (== natural unless it collides)
+    # A slice [start, stop) of a LeRobot dataset's episodes (their order in its metadata): a
+    # dataset larger than a shard is cut into several plan entries, so shards keep their size
+    # and workers share the dataset. None: the whole recording.
+    episodes: tuple[int, int] | None = None
+
+    @property
+    def label(self) -> str:
+        """How the manifest lists it: the path, with the slice of a cut dataset."""
+        return self.path if self.episodes is None else f"{self.path}[{self.episodes[0]}:{self.episodes[1]}]"
 
 
 @dataclass(frozen=True)
@@ -299,6 +309,40 @@ def plan_shards(
     return shards
 
 
+def is_dataset(path: str) -> bool:
+    from sketchify.episodes.lerobot import is_lerobot_root
+
+    return is_lerobot_root(Path(path))
+
+
+def dataset_episodes(path: str) -> int:
+    """A LeRobot dataset's episodes, all of its metadata's (0 if unreadable: the worker says why)."""
+    from sketchify.episodes.lerobot import LeRobotDataset
+
+    try:
+        return len(LeRobotDataset(Path(path)).episodes)
+    except SketchifyError:
+        return 0
+
+
+def _cut_datasets(
+    recordings: Sequence[RecordingPlan], counts: Sequence[int], per_shard: int
+) -> tuple[list[RecordingPlan], list[int]]:
+    """LeRobot datasets with more episodes than a shard holds, cut into shard-sized slices."""
+    out: list[RecordingPlan] = []
+    sizes: list[int] = []
+    for rec, n in zip(recordings, counts, strict=True):
+        if n <= per_shard or not is_dataset(rec.path):
+            out.append(rec)
+            sizes.append(n)
+            continue
+        for start in range(0, n, per_shard):
+            stop = min(start + per_shard, n)
+            out.append(dataclasses.replace(rec, episodes=(start, stop)))
+            sizes.append(stop - start)
+    return out, sizes
+
+
 def count_episodes(path: str, pipeline: Pipeline) -> int:
     """Episodes in one recording for the plan (0 if it cannot be read: the worker reports it)."""
     from sketchify.episodes import inspect_recording
@@ -404,7 +448,7 @@ def relabel_shard(settings: WorkerSettings, shard: ShardPlan) -> ShardResult:
     assert writer.info is not None
     entry = {
         **writer.info.to_dict(),
-        "recordings": [r.path for r in shard.recordings],
+        "recordings": [r.label for r in shard.recordings],
         "failures": failures,
     }
     return ShardResult(entry=entry)
@@ -412,19 +456,25 @@ def relabel_shard(settings: WorkerSettings, shard: ShardPlan) -> ShardResult:
 
 def _read_episodes(
     rec: RecordingPlan, settings: WorkerSettings, failures: list[dict[str, Any]]
-) -> list[Any]:
-    """The recording's episodes; a bad recording, or a bad episode of a split one, becomes a
-    failure entry instead of stopping the shard."""
+) -> Iterable[Any]:
+    """The recording's episodes, as the reader yields them (a LeRobot dataset streams its
+    many episodes); a bad recording, or a bad episode of a split recording or a dataset,
+    becomes a failure entry instead of stopping the shard."""
     from sketchify.episodes import open_episodes
 
     def on_error(_path: Path, err: BaseException) -> None:
-        failures.append(_failure(rec.path, None, err))
+        # a reader's per-episode failure (one LeRobot episode) names its episode
+        failures.append(_failure(rec.path, getattr(err, "episode", None), err))
 
     try:
-        return list(open_episodes([Path(rec.path)], settings.pipeline, on_error=on_error))
+        if rec.episodes is not None:
+            from sketchify.episodes.reader import stream_dataset
+
+            yield from stream_dataset(Path(rec.path), settings.pipeline, on_error, rec.episodes)
+        else:
+            yield from open_episodes([Path(rec.path)], settings.pipeline, on_error=on_error)
     except Exception as err:  # a library error the reader did not wrap: still one bad input
         failures.append(_failure(rec.path, None, err))
-        return []
 
 
 def _failure(path: str, episode: str | None, err: BaseException) -> dict[str, Any]:
@@ -597,6 +647,7 @@ def relabel(config: RelabelConfig) -> RelabelSummary:
     recordings = recording_prefixes(paths)
     requested = worker_count(config)
     counts = _counts(recordings, config.pipeline, min(requested, len(paths)))
+    recordings, counts = _cut_datasets(recordings, counts, config.shard_size)
     shards = plan_shards(recordings, counts, config.shard_size)
     workers = min(requested, len(shards))
     if workers > 1:
@@ -741,7 +792,8 @@ def _new_manifest(
 
 def _counts(recordings: Sequence[RecordingPlan], pipeline: Pipeline, workers: int) -> list[int]:
     if pipeline.episodes.split == "file":
-        return [1] * len(recordings)  # one episode per recording by definition
+        # One episode per recording by definition; a LeRobot dataset's count is in its metadata.
+        return [dataset_episodes(r.path) if is_dataset(r.path) else 1 for r in recordings]
     paths = [r.path for r in recordings]
     if workers == 1 or len(paths) < 2:
         return [count_episodes(p, pipeline) for p in paths]
@@ -842,7 +894,7 @@ def _kept_entries(
     """Manifest entries of shards that exist with the listed sha256 and the same plan."""
     if old is None:
         return {}
-    planned = {s.name: [r.path for r in s.recordings] for s in shards}
+    planned = {s.name: [r.label for r in s.recordings] for s in shards}
     kept = {}
     for entry in old["shards"]:
         name = entry["name"]

@@ -81,6 +81,12 @@ def format_table(files: list[dict[str, Any]]) -> str:
             lines.append(f"  ERROR: {entry['error']}")
         for w in entry["warnings"]:
             lines.append(f"  warning: {w}")
+        lr = entry.get("lerobot")
+        if lr:  # a LeRobot dataset: its features are listed as topics, its cameras as images
+            lines.append(
+                f"  LeRobot {lr['codebase_version']}: {lr['fps']:g} fps, {lr['total_episodes']} episodes, "
+                f"camera keys: {', '.join(lr['camera_keys']) or 'none'}"
+            )
         if entry["topics"]:
             width = max(len(t["name"]) for t in entry["topics"])
             tw = max(len(t["type"]) for t in entry["topics"])

@@ -19,6 +19,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rec.add_argument("--distractors", type=int, default=0, help="extra objects per scene (0-9)")
     rec.add_argument("--image-size", type=int, default=256, help="camera image side in pixels")
     rec.add_argument("--workers", type=int, default=1, help="parallel processes (pybullet is single-threaded)")
+    rec.add_argument("--noise", type=float, default=0.0, metavar="M",
+                     help="DART noise: std (m) added to the executed position deltas; frames keep the "
+                          "expert's clean action, so a policy learns to recover (0: none)")
+    rec.add_argument("--noise-rate", type=float, default=0.5,
+                     help="fraction of control steps that get --noise")
     exp = sub.add_parser("experts", help="measure each scripted expert's success rate on seeded scenes")
     exp.add_argument("--episodes", type=int, default=20, help="scenes per skill")
     exp.add_argument("--seed", type=int, default=0, help="first seed")
@@ -39,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     scn = sub.add_parser("scenarios", help="write evaluation scenarios (goal image, sketches, states) for inspection")
     scn.add_argument("--out", required=True, help="output directory (one folder per scenario)")
     scn.add_argument("--skill", default="all", help="a skill name, or 'all'")
-    scn.add_argument("--variant", default="plain", choices=("plain", "distractors", "ambiguous"),
-                     help="scenario variant")
+    scn.add_argument("--variant", default="plain",
+                     choices=("plain", "distractors", "ambiguous", "distractors_after", "spatial", "rainbow"),
+                     help="scenario variant (the last three: move_near only, for H3 / H4)")
     scn.add_argument("-n", "--count", type=int, default=2, help="scenarios per skill")
     scn.add_argument("--seed", type=int, default=0, help="first scenario seed")
     scn.add_argument("--image-size", type=int, default=128, help="image side in pixels")
@@ -60,7 +66,8 @@ def _run_record(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: must be >= 1")
-    config = RecordConfig(image_size=args.image_size, fmt=args.format, distractors=args.distractors)
+    config = RecordConfig(image_size=args.image_size, fmt=args.format, distractors=args.distractors,
+                          noise_m=args.noise, noise_rate=args.noise_rate)
     plan = plan_episodes(args.task, args.episodes, args.seed)
     with _progress(len(plan), "sim record") as bar:
         results = record_many(plan, Path(args.out), config, workers=args.workers, progress=bar)
@@ -118,14 +125,15 @@ def _run_scenarios(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from sketchify.errors import UsageError
-    from sketchify.sim.scenarios import NAMED_SKILLS, make_scenario
+    from sketchify.sim.scenarios import MOVE_NEAR_VARIANTS, NAMED_SKILLS, make_scenario
     from sketchify.sim.scene import TASKS
     from sketchify.sim.sketches import write_png
 
     if args.count < 1:
         raise UsageError(f"--count {args.count}: must be >= 1")
     if args.skill == "all":
-        skills = [s for s in TASKS if args.variant != "ambiguous" or s in NAMED_SKILLS]
+        skills = [s for s in TASKS if (args.variant != "ambiguous" or s in NAMED_SKILLS)
+                  and (args.variant not in MOVE_NEAR_VARIANTS or s == "move_near")]
     else:
         skills = [args.skill]
     out = Path(args.out)

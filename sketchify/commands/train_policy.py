@@ -23,11 +23,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shards", nargs="+", metavar="DIR", default=[],
                    help="relabel output directories (or shard .tar files)")
     p.add_argument("--out", metavar="DIR", help="run directory: checkpoints, metrics.jsonl, loss.png")
-    p.add_argument("--preset", choices=("tiny", "small", "rt1"), default="tiny",
-                   help="model size: tiny (64px, CI), small (128px), rt1 (300px, B3, ~35M params)")
+    p.add_argument("--preset", choices=("tiny", "sim", "small", "rt1"), default="tiny",
+                   help="model size: tiny (64px, CI), sim (tiny + 2-frame history, 4-step action "
+                        "chunks, coordinate channels: the CPU sim recipe), small (128px), "
+                        "rt1 (300px, B3, ~35M params)")
     p.add_argument("--goal", choices=("sketch", "image", "language"), default="sketch",
                    help="goal modality: sketch (RT-Sketch), image (RT-Goal-Image), language (RT-1)")
     p.add_argument("--image-size", type=int, default=0, help="square input size (0: the preset's)")
+    p.add_argument("--history", type=int, default=0, help="frames per window, D (0: the preset's, 6)")
+    p.add_argument("--chunk", type=int, default=0,
+                   help="action chunking: actions predicted per step, ensembled at inference "
+                        "(0: the preset's, 1 = RT-1)")
+    p.add_argument("--cache-mb", type=int, default=1024,
+                   help="decoded frames kept in memory per data worker, MB (0: decode every window)")
     p.add_argument("--steps", type=int, default=1000, help="total optimizer steps of the run")
     p.add_argument("--batch-size", type=int, default=0, help="windows per step and rank (0: preset's)")
     p.add_argument("--lr", type=float, default=0.0, help="peak AdamW learning rate (0: preset's)")
@@ -66,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         warmup_steps=args.warmup_steps, grad_clip=args.grad_clip, precision=args.precision,
         device=args.device, seed=args.seed, checkpoint_every=args.checkpoint_every,
         log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
+        history=args.history, chunk=args.chunk, cache_mb=args.cache_mb,
     )
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar

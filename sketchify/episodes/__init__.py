@@ -1,4 +1,4 @@
-"""Ingest: ROS 1 bags, ROS 2 bags and MCAP files -> Episode.
+"""Ingest: ROS 1 bags, ROS 2 bags, MCAP files and LeRobot datasets -> Episode.
 
 ``find_recordings(paths)`` lists the recordings under files and directories,
 ``read_recording(path, pipeline)`` reads one into its episodes, ``open_episodes(paths, pipeline,
@@ -26,6 +26,10 @@ Decisions worth knowing (details in the modules named):
 * Images (``images``): JPEG / PNG bytes are passed through untouched, their size read from the
   header only (the pixel limit is checked before any decode). Raw images become RGB: mono16 keeps
   its high byte, 16UC1 (depth) is scaled per frame by its maximum, Bayer patterns are demosaiced.
+* LeRobot datasets (``lerobot``): a folder whose ``meta/info.json`` holds ``codebase_version``
+  (v3.0, v2.1) is one recording of many episodes, found through its metadata and the
+  ``data_path`` / ``video_path`` templates; a bad episode (missing or truncated video, missing
+  columns, a video shorter than the episode) is reported like a split recording's short one.
 * ``inspect``: a file that cannot be read has ``error``; a readable one whose image or action
   topic cannot be chosen (none, or several) has ``warnings`` and no episodes.
 """

@@ -3,7 +3,8 @@
 Formats: ``"ros1"`` (a ROS 1 bag), ``"ros2-sqlite3"`` / ``"ros2-mcap"`` (a ROS 2 bag directory with
 ``metadata.yaml``, or a lone ``.db3`` file), ``"mcap"`` (a single MCAP file of any profile, ROS 2
 ones written by rosbag2 included: they are read through the ``mcap`` library, which needs no
-``metadata.yaml``).
+``metadata.yaml``), ``"lerobot"`` (a LeRobot dataset root: a folder whose ``meta/info.json`` holds
+a ``codebase_version``; see ``lerobot``).
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from sketchify.episodes.errors import RecordingError
+from sketchify.episodes.lerobot import is_lerobot_root
 
-FORMATS = ("ros1", "ros2-sqlite3", "ros2-mcap", "mcap")
+FORMATS = ("ros1", "ros2-sqlite3", "ros2-mcap", "mcap", "lerobot")
 RECORDING_SUFFIXES = (".bag", ".db3", ".mcap")
 METADATA = "metadata.yaml"
 
@@ -40,7 +42,7 @@ def find_recordings(paths: Iterable[str | Path]) -> list[Path]:
             raise RecordingError(path, "no such file or directory")
         if path.is_file() and path.name == METADATA:
             found.add(path.parent)
-        elif path.is_file() or is_ros2_dir(path):
+        elif path.is_file() or is_ros2_dir(path) or is_lerobot_root(path):
             found.add(path)
         else:
             found.update(_search(path))
@@ -55,7 +57,7 @@ def _search(root: Path) -> list[Path]:
     out: list[Path] = []
     for dirpath, dirnames, filenames in os.walk(root):
         here = Path(dirpath)
-        if METADATA in filenames:
+        if METADATA in filenames or ("meta" in dirnames and is_lerobot_root(here)):
             out.append(here)
             dirnames[:] = []  # a bag directory's storage files belong to it
             continue
@@ -67,6 +69,8 @@ def _search(root: Path) -> list[Path]:
 def detect_format(path: str | Path) -> str:
     """One of FORMATS, from the file's magic bytes (or a bag directory's metadata.yaml)."""
     path = Path(path)
+    if is_lerobot_root(path):
+        return "lerobot"
     if path.is_dir():
         return _ros2_dir_format(path)
     try:

@@ -21,6 +21,13 @@ from sketchify.episodes import align as al
 from sketchify.episodes.errors import ImageDecodeError, RecordingError
 from sketchify.episodes.formats import detect_format, find_recordings
 from sketchify.episodes.images import raw_to_rgb
+from sketchify.episodes.lerobot import (
+    LeRobotTopicError,
+    inspect_dataset,
+    is_lerobot_root,
+    iter_dataset,
+    read_dataset,
+)
 from sketchify.episodes.messages import (
     IMAGE_TYPES,
     STRING_TYPES,
@@ -540,6 +547,8 @@ def build_episode(path: Path, plan: EpisodePlan, image: Stream, max_pixels: int)
 
 def _read(path: Path, pipeline: Pipeline) -> tuple[list[Episode], list[RecordingError]]:
     fmt = detect_format(path)
+    if fmt == "lerobot":  # a dataset root: many episodes, each read from its own rows and video
+        return read_dataset(path, pipeline)
     with open_source(path, fmt) as src:
         sel = select_topics(path, src.topics, pipeline)
         if sel.image_error is not None:
@@ -586,6 +595,9 @@ def open_episodes(
                 raise
             on_error(Path(raw), err)
     for path in sorted(set(recordings), key=str):
+        if is_lerobot_root(path):  # many episodes: streamed, one in memory at a time
+            yield from stream_dataset(path, pipeline, on_error)
+            continue
         try:
             episodes, failures = _read(path, pipeline)
             if not episodes:
@@ -601,6 +613,26 @@ def open_episodes(
             else:
                 on_error(path, err)
         yield from episodes
+
+
+def stream_dataset(
+    path: Path, pipeline: Pipeline, on_error: ErrorCallback | None, select: tuple[int, int] | None = None
+) -> Iterator[Episode]:
+    """A LeRobot dataset's episodes (``select``: a [start, stop) slice of its metadata's) as they
+    are read; a bad episode is reported like a split recording's short one, a dataset that
+    cannot be opened like a bad recording."""
+    try:
+        for item in iter_dataset(path, pipeline, select):
+            if isinstance(item, Episode):
+                yield item
+            elif on_error is None:
+                log.warning("%s (skipped)", item)
+            else:
+                on_error(path, item)
+    except RecordingError as err:
+        if on_error is None:
+            raise
+        on_error(path, err)
 
 
 # -- inspect ------------------------------------------------------------------------------------
@@ -638,7 +670,7 @@ def inspect_recording(path: str | Path, pipeline: Pipeline | None = None) -> dic
     }
     try:
         _inspect_into(entry, path, pipeline)
-    except TopicSelectionError as err:
+    except (TopicSelectionError, LeRobotTopicError) as err:
         entry["warnings"].append(str(err))
     except SketchifyError as err:
         entry["error"] = str(err)
@@ -649,6 +681,9 @@ def _inspect_into(entry: dict[str, Any], path: Path, pipeline: Pipeline) -> None
     if not path.exists():
         raise RecordingError(path, "no such file or directory")
     fmt = entry["format"] = detect_format(path)
+    if fmt == "lerobot":
+        inspect_dataset(entry, path, pipeline)
+        return
     with open_source(path, fmt) as src:
         entry["profile"] = src.profile
         entry["duration_s"] = None if src.duration_s is None else round(src.duration_s, 6)

@@ -2,8 +2,8 @@
 
 A continuous dimension is clipped to its [low, high] (the dataset's min and max, computed once and
 stored in the checkpoint) and cut into ``bins`` uniform bins; a token decodes to its bin's centre,
-so a round trip is off by at most half a bin. A discrete dimension (RT-1's mode flag: arm, base or
-terminate) is a class: its integer value is the token itself.
+so a round trip is off by at most half a bin. A discrete dimension (the mode flag: 0 continue, 1
+terminate, docs/actions.md) is a class: its integer value is the token itself.
 """
 
 from __future__ import annotations

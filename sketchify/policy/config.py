@@ -44,6 +44,12 @@ class PolicyConfig:
     dropout: float = 0.1
     action_dim: int = 0  # A; 0 until the data fills it in
     action_bins: int = 256
+    # Action chunking (ACT, Zhao et al. 2023): each step predicts its own and the next chunk - 1
+    # actions; inference ensembles the overlapping predictions (``Policy``). 1 is RT-1.
+    chunk: int = 1
+    # CoordConv (Liu et al. 2018): two channels of pixel x, y in [-1, 1] beside the image, so the
+    # convolutions can tell where in the fixed camera's view a thing is, not only what it is.
+    coord_channels: bool = False
     instruction_buckets: int = 4096  # hashed bag-of-words vocabulary (language goals)
     instruction_dim: int = 512  # FiLM conditioning width (language goals)
     instruction_words: int = 32  # words kept per instruction
@@ -58,7 +64,8 @@ class PolicyConfig:
         for key in ("width_mult", "depth_mult"):
             if getattr(self, key) <= 0:
                 _fail(key, getattr(self, key), "must be positive")
-        for key in ("history", "tokens_per_frame", "d_model", "layers", "heads", "ff_dim", "action_bins"):
+        for key in ("history", "tokens_per_frame", "d_model", "layers", "heads", "ff_dim", "action_bins",
+                    "chunk"):
             if getattr(self, key) < 1:
                 _fail(key, getattr(self, key), "must be at least 1")
         if self.d_model % self.heads:
@@ -70,8 +77,9 @@ class PolicyConfig:
 
     @property
     def stem_channels(self) -> int:
-        """6 with early fusion (goal + frame), 3 for language goals (the frame only)."""
-        return 3 if self.goal == "language" else 6
+        """6 with early fusion (goal + frame), 3 for language goals (the frame only); + 2
+        with coordinate channels."""
+        return (3 if self.goal == "language" else 6) + (2 if self.coord_channels else 0)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -98,6 +106,13 @@ PRESETS: dict[str, PolicyConfig] = {
     "tiny": PolicyConfig(
         image_size=64, width_mult=0.25, depth_mult=0.5, d_model=64, layers=2, heads=4,
         ff_dim=128, dropout=0.0, instruction_dim=64, instruction_buckets=1024,
+    ),
+    # The closed-loop sim recipe on 2 CPU cores (examples/recipe_move_near.sh): tiny's network
+    # with a 2-frame history, 4-step action chunks and coordinate channels.
+    "sim": PolicyConfig(
+        image_size=64, width_mult=0.25, depth_mult=0.5, d_model=64, layers=2, heads=4,
+        ff_dim=128, dropout=0.0, instruction_dim=64, instruction_buckets=1024,
+        history=2, chunk=4, coord_channels=True,
     ),
     # A quick real run on one GPU (or a patient CPU).
     "small": PolicyConfig(

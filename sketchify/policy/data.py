@@ -43,6 +43,35 @@ class WindowConfig:
     seed: int = 0
     instruction_buckets: int = 4096
     instruction_words: int = 32
+    cache_mb: int = 0  # decoded frames kept in memory per data worker (0: decode every window)
+    chunk: int = 1  # actions predicted per step (action chunking; 1: RT-1)
+
+
+class DecodedCache:
+    """Decoded frames and goals of episodes, up to a byte budget.
+
+    A window of D frames decodes D JPEGs, and every frame of an episode is in D windows; a small
+    data set (a sim recipe's few hundred episodes) fits in memory decoded, which takes the JPEG
+    decoder off the training step. Episodes that do not fit are decoded per window as before.
+    """
+
+    def __init__(self, budget_mb: int) -> None:
+        self.budget = budget_mb * 1024 * 1024
+        self.used = 0
+        # Keyed by the encoded bytes themselves: exact, whatever the episode keys of several
+        # relabel outputs are, and shards re-read every epoch hit the same entries.
+        self.frames: dict[bytes, np.ndarray] = {}
+
+    def get(self, data: bytes, what: str) -> np.ndarray:
+        found = self.frames.get(data)
+        if found is not None:
+            return found
+        image = _decode(data, what)
+        image.setflags(write=False)
+        if self.used + image.nbytes + len(data) <= self.budget:
+            self.frames[data] = image
+            self.used += image.nbytes + len(data)
+        return image
 
 
 def find_shards(paths: Sequence[str | Path]) -> list[Path]:
@@ -108,18 +137,28 @@ def _decode(data: bytes, what: str) -> np.ndarray:
 
 
 def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: WindowConfig,
-                rng: np.random.Generator) -> dict[str, np.ndarray]:
+                rng: np.random.Generator, cache: DecodedCache | None = None) -> dict[str, np.ndarray]:
     """The training item for the window of ``cfg.history`` frames ending at step ``t``."""
     index = np.arange(t - cfg.history + 1, t + 1)
     valid = index >= 0
     index = np.maximum(index, 0)  # the episode start repeats the first frame
     box = random_box(cfg.crop_scale, rng) if cfg.random_crop else centre_box(cfg.crop_scale)
-    decoded = {i: crop_resize(_decode(sample.obs[i][1], f"{sample.key} frame {i}"), box, cfg.image_size)
+
+    def decode(data: bytes, what: str) -> np.ndarray:
+        return _decode(data, what) if cache is None else cache.get(data, what)
+
+    decoded = {i: crop_resize(decode(sample.obs[i][1], f"{sample.key} frame {i}"), box, cfg.image_size)
                for i in set(index.tolist())}
+    # Step i's targets are the actions of steps i .. i + C - 1; those past the episode's end are
+    # masked out of the loss (``future``), as ACT pads its chunks.
+    ahead = index[:, None] + np.arange(cfg.chunk)[None, :]  # (D, C)
+    future = ahead < len(sample)
+    actions = sample.actions[np.minimum(ahead, len(sample) - 1)]  # (D, C, A)
     item = {
         "frames": np.stack([decoded[i] for i in index]),  # (D, S, S, 3) uint8
-        "tokens": tokenizer.tokenize(sample.actions[index]),  # (D, A) int64
+        "tokens": tokenizer.tokenize(actions).reshape(len(index), -1),  # (D, C*A) int64
         "valid": valid,  # (D,) bool
+        "future": future,  # (D, C) bool
     }
     if cfg.goal == "language":
         item["instruction"] = instruction_ids(
@@ -127,7 +166,7 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
         )  # (words,) int64
     else:
         data = sample.sketch if cfg.goal == "sketch" else sample.goal
-        item["goal"] = crop_resize(_decode(data, f"{sample.key} {cfg.goal}"), box, cfg.image_size)
+        item["goal"] = crop_resize(decode(data, f"{sample.key} {cfg.goal}"), box, cfg.image_size)
     return item
 
 
@@ -165,10 +204,11 @@ class ShardWindows(IterableDataset):
         skip = batches_before(self.skip_batches, workers, worker) * self.batch_size
         refs = shuffled(self._windows(slot, slots), self.cfg.shuffle_buffer,
                         np.random.default_rng([self.cfg.seed, slot, 1]))
+        cache = DecodedCache(self.cfg.cache_mb) if self.cfg.cache_mb > 0 else None
         for n, (sample, t) in enumerate(refs):
             if n >= skip:  # fast-forward for --resume: nothing decoded
                 rng = np.random.default_rng([self.cfg.seed, slot, 2, n])
-                yield make_window(sample, t, self.tokenizer, self.cfg, rng)
+                yield make_window(sample, t, self.tokenizer, self.cfg, rng, cache)
 
     def _windows(self, slot: int, slots: int) -> Iterator[tuple[ShardSample, int]]:
         """(episode, step) of this slot's episodes, epoch after epoch, shards in a per-epoch order."""

@@ -3,10 +3,17 @@
 The policy keeps its own history of the last D observations (padded at the start of an episode by
 repeating the first, as in training) and caches each frame's image tokens, so one ``act`` runs
 EfficientNet on the new frame only, then the Transformer on the D x 8 cached tokens.
+
+With action chunking (``cfg.chunk`` = C > 1) every step predicts the next C actions; the action
+for the current step is the temporal ensemble of ACT (Zhao et al. 2023): the token distributions
+that the last C steps predicted for it, weighted ``exp(-ensemble_decay * age)`` (newest first),
+summed, and the most likely token of each dimension taken. The policy stays closed-loop (a new
+prediction every step) while overlapping chunks smooth out single-step errors.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -24,7 +31,8 @@ from sketchify.policy.preprocess import centre_box, crop_resize
 
 class Policy:
     def __init__(self, network: PolicyNetwork, action_tokenizer: ActionTokenizer,
-                 device: str = "cpu", info: dict[str, Any] | None = None) -> None:
+                 device: str = "cpu", info: dict[str, Any] | None = None,
+                 ensemble_decay: float = 0.5) -> None:
         self.network = network.to(device).eval()
         self.cfg = network.cfg
         self.action_tokenizer = action_tokenizer
@@ -33,6 +41,9 @@ class Policy:
         self._goal: torch.Tensor | None = None
         self._instruction: torch.Tensor | None = None
         self._tokens: deque[torch.Tensor] = deque(maxlen=self.cfg.history)
+        # Token distributions (C, A, K) of the last C chunk predictions, oldest first.
+        self._chunks: deque[torch.Tensor] = deque(maxlen=self.cfg.chunk)
+        self.ensemble_decay = ensemble_decay
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> Policy:
@@ -59,6 +70,7 @@ class Policy:
         """Start an episode towards ``goal``: uint8 (H, W, 3) RGB or (H, W) grey sketch / image,
         or an instruction for language policies."""
         self._tokens.clear()
+        self._chunks.clear()
         if self.cfg.goal == "language":
             if not isinstance(goal, str):
                 raise PolicyError("this policy takes language goals: reset(goal) needs a str")
@@ -79,6 +91,13 @@ class Policy:
         if not self._tokens:  # episode start: the first frame fills the history
             self._tokens.extend([tokens] * (self.cfg.history - 1))
         self._tokens.append(tokens)
-        logits = self.network.decode(torch.cat(list(self._tokens), dim=1))  # (1, D, A, bins)
-        action_tokens = logits[0, -1].argmax(-1).cpu().numpy()  # (A,)
-        return self.action_tokenizer.detokenize(action_tokens)
+        logits = self.network.decode(torch.cat(list(self._tokens), dim=1))  # (1, D, C*A, bins)
+        if self.cfg.chunk == 1:
+            action_tokens = logits[0, -1].argmax(-1).cpu().numpy()  # (A,)
+            return self.action_tokenizer.detokenize(action_tokens)
+        chunk = logits[0, -1].float().view(self.cfg.chunk, self.cfg.action_dim, -1)  # (C, A, bins)
+        self._chunks.append(chunk.softmax(-1))
+        ensemble = torch.zeros_like(chunk[0])  # (A, bins)
+        for age, probs in enumerate(reversed(self._chunks)):  # the chunk made ``age`` steps ago
+            ensemble += math.exp(-self.ensemble_decay * age) * probs[age]
+        return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())

@@ -25,11 +25,13 @@ def pixels_to_input(images: torch.Tensor) -> torch.Tensor:
 
 
 class PolicyNetwork(nn.Module):
-    """``forward(frames, goal=None, instruction=None) -> logits (B, D, A, bins)``.
+    """``forward(frames, goal=None, instruction=None) -> logits (B, D, C * A, bins)``.
 
     frames: uint8 (B, D, H, W, 3) history, oldest first; goal: uint8 (B, H, W, 3) for sketch and
     image goals; instruction: int64 (B, words) hashed word ids for language goals.
-    The logits at step i only depend on frames 0..i (the mask in ``transformer.py``).
+    The logits at step i only depend on frames 0..i (the mask in ``transformer.py``). With action
+    chunking (C = ``cfg.chunk`` > 1) step i predicts the actions of steps i .. i + C - 1, chunk
+    major: index j * A + a is dimension a of step i + j; C = 1 is RT-1's (B, D, A, bins).
     """
 
     def __init__(self, cfg: PolicyConfig) -> None:
@@ -47,9 +49,9 @@ class PolicyNetwork(nn.Module):
         )
         self.to_tokens = nn.Conv2d(self.efficientnet.out_channels, cfg.d_model, 1)
         self.token_learner = TokenLearner(cfg.d_model, cfg.tokens_per_frame)
-        self.action_queries = nn.Parameter(torch.zeros(1, 1, cfg.action_dim, cfg.d_model))
+        self.action_queries = nn.Parameter(torch.zeros(1, 1, cfg.chunk * cfg.action_dim, cfg.d_model))
         nn.init.normal_(self.action_queries, std=0.02)
-        mask = rt1_attention_mask(cfg.history, cfg.tokens_per_frame, cfg.action_dim)
+        mask = rt1_attention_mask(cfg.history, cfg.tokens_per_frame, cfg.chunk * cfg.action_dim)
         self.transformer = DecoderTransformer(
             mask, cfg.d_model, cfg.layers, cfg.heads, cfg.ff_dim, cfg.dropout
         )
@@ -78,18 +80,30 @@ class PolicyNetwork(nn.Module):
                 raise PolicyError(f"{cfg.goal} goals need a goal image")
             g = pixels_to_input(goal)[:, None].expand(-1, d, -1, -1, -1)  # (B, D, 3, H, W)
             x = torch.cat([x, g], dim=2)  # (B, D, 6, H, W): early fusion
-        features = self.efficientnet(x.flatten(0, 1), cond)  # (B*D, C, h, w)
+        x = x.flatten(0, 1)  # (B*D, 6 or 3, H, W)
+        if cfg.coord_channels:
+            x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
+        features = self.efficientnet(x, cond)  # (B*D, C, h, w)
         tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
         return tokens.view(b, d, cfg.tokens_per_frame, cfg.d_model)
 
     def decode(self, tokens: torch.Tensor) -> torch.Tensor:
-        """(B, D, S, d_model) image tokens -> (B, D, A, bins) action logits, step i from steps <= i."""
+        """(B, D, S, d_model) image tokens -> (B, D, C*A, bins) action logits, step i from steps <= i."""
         cfg = self.cfg
         b, d = tokens.shape[:2]
-        queries = self.action_queries.expand(b, d, -1, -1).to(tokens.dtype)  # (B, D, A, d_model)
-        sequence = torch.cat([tokens, queries], dim=2).flatten(1, 2)  # (B, D*(S+A), d_model)
+        queries = self.action_queries.expand(b, d, -1, -1).to(tokens.dtype)  # (B, D, C*A, d_model)
+        sequence = torch.cat([tokens, queries], dim=2).flatten(1, 2)  # (B, D*(S+C*A), d_model)
         out = self.transformer(sequence).view(b, d, -1, cfg.d_model)[:, :, cfg.tokens_per_frame:]
-        return self.head(out)  # (B, D, A, bins)
+        return self.head(out)  # (B, D, C*A, bins)
+
+
+def coordinate_channels(x: torch.Tensor) -> torch.Tensor:
+    """(N, C, H, W) -> (N, 2, H, W): each pixel's x and y, from -1 (left, top) to 1."""
+    n, _, h, w = x.shape
+    ys = torch.linspace(-1.0, 1.0, h, dtype=x.dtype, device=x.device)
+    xs = torch.linspace(-1.0, 1.0, w, dtype=x.dtype, device=x.device)
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing="xy"))  # (2, H, W)
+    return grid.expand(n, -1, -1, -1)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -55,7 +55,7 @@ METRICS_FILE = "metrics.jsonl"
 LOSS_CURVE_FILE = "loss.png"
 
 # Per-preset training defaults: (batch size per rank, peak learning rate).
-PRESET_TRAINING = {"tiny": (16, 1e-3), "small": (32, 3e-4), "rt1": (32, 1e-4)}
+PRESET_TRAINING = {"tiny": (16, 1e-3), "sim": (32, 2e-3), "small": (32, 3e-4), "rt1": (32, 1e-4)}
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,9 @@ class TrainConfig:
     log_every: int = 1
     workers: int = -1  # DataLoader workers; -1: 0 on CPU, 4 on CUDA
     shuffle_buffer: int = 512
+    history: int = 0  # D, frames per window; 0: the preset's
+    chunk: int = 0  # actions predicted per step (action chunking); 0: the preset's (1)
+    cache_mb: int = 1024  # decoded frames kept in memory per data worker (0: none)
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -92,6 +95,9 @@ class TrainConfig:
         for key in ("steps", "checkpoint_every", "log_every", "shuffle_buffer"):
             if getattr(self, key) < 1:
                 bad(key, "must be at least 1")
+        for key in ("history", "chunk", "cache_mb"):
+            if getattr(self, key) < 0:
+                bad(key, "must not be negative")
         if self.image_size and self.image_size < 32:
             bad("image_size", "must be at least 32 (or 0 for the preset's)")
         if self.batch_size < 0 or self.lr < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
@@ -104,6 +110,8 @@ class TrainConfig:
             self,
             shards=tuple(str(s) for s in self.shards),
             image_size=self.image_size or PRESETS[self.preset].image_size,
+            history=self.history or PRESETS[self.preset].history,
+            chunk=self.chunk or PRESETS[self.preset].chunk,
             batch_size=self.batch_size or batch,
             lr=self.lr or lr,
             warmup_steps=self.warmup_steps if self.warmup_steps >= 0 else min(1000, self.steps // 20),
@@ -137,14 +145,18 @@ def step_seed(seed: int, rank: int, step: int) -> int:
     return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])
 
 
-def token_loss(logits: torch.Tensor, tokens: torch.Tensor, valid: torch.Tensor
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def token_loss(logits: torch.Tensor, tokens: torch.Tensor, valid: torch.Tensor,
+               future: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Cross-entropy over the action tokens of the real (not padded) steps.
 
-    logits (B, D, A, K), tokens (B, D, A), valid (B, D) -> (loss, correct tokens, counted tokens).
+    logits (B, D, C*A, K), tokens (B, D, C*A), valid (B, D), future (B, D, C) (which chunk steps
+    lie inside the episode; None: all) -> (loss, correct tokens, counted tokens).
     """
-    logits, tokens = logits[valid], tokens[valid]  # (N, A, K), (N, A)
-    loss = F.cross_entropy(logits.flatten(0, 1).float(), tokens.flatten())
+    logits, tokens = logits[valid], tokens[valid]  # (N, C*A, K), (N, C*A)
+    if future is not None:
+        per_token = future[valid].repeat_interleave(tokens.shape[1] // future.shape[-1], dim=1)
+        logits, tokens = logits[per_token], tokens[per_token]  # (M, K), (M,)
+    loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]).float(), tokens.flatten())
     correct = (logits.argmax(-1) == tokens).sum()
     return loss, correct, torch.tensor(tokens.numel(), device=tokens.device)
 
@@ -229,7 +241,7 @@ class MetricsLog:
 
 
 # On --resume these come from the command line; everything else from the run being resumed.
-RESUME_OVERRIDES = ("out", "steps", "device", "workers", "checkpoint_every", "log_every")
+RESUME_OVERRIDES = ("out", "steps", "device", "workers", "checkpoint_every", "log_every", "cache_mb")
 
 
 def resumed_config(stored: dict[str, Any], requested: TrainConfig) -> TrainConfig:
@@ -252,6 +264,7 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
     tokenizer = ActionTokenizer.fit(actions, names, bins=PRESETS[cfg.preset].action_bins)
     torch.manual_seed(cfg.seed)
     network = PolicyNetwork(resolve_config(cfg.preset, goal=cfg.goal, image_size=cfg.image_size,
+                                           history=cfg.history, chunk=cfg.chunk,
                                            action_dim=tokenizer.dim))
     return network, tokenizer
 
@@ -262,6 +275,7 @@ def _loader(shards: list[Path], tokenizer: ActionTokenizer, pc: PolicyConfig, cf
         goal=pc.goal, image_size=pc.image_size, history=pc.history, crop_scale=pc.crop_scale,
         shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed,
         instruction_buckets=pc.instruction_buckets, instruction_words=pc.instruction_words,
+        cache_mb=cfg.cache_mb, chunk=pc.chunk,
     )
     dataset = ShardWindows(shards, tokenizer, windows, dist_info.rank, dist_info.world_size,
                            batch_size=cfg.batch_size, skip_batches=start)
@@ -357,7 +371,7 @@ def train(cfg: TrainConfig, resume: bool = False,
             group["lr"] = lr
         with autocast:
             logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"))  # (B, D, A, K)
-        loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"])
+        loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"], batch.get("future"))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(run.network.parameters(), cfg.grad_clip)

@@ -49,6 +49,8 @@ class RecordConfig:
     fmt: str = "mcap"
     distractors: int = 0
     jpeg_quality: int = 90
+    noise_m: float = 0.0  # DART noise on the executed position deltas (see skills.Perturbation)
+    noise_rate: float = 0.5
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -57,6 +59,10 @@ class RecordConfig:
             raise SimError(f"image size {self.image_size}: must be 16..1024")
         if not 1 <= self.jpeg_quality <= 100:
             raise SimError(f"jpeg quality {self.jpeg_quality}: must be 1..100")
+        if not 0.0 <= self.noise_m <= 0.05:
+            raise SimError(f"noise {self.noise_m} m: must be in [0, 0.05] (the largest step)")
+        if not 0.0 <= self.noise_rate <= 1.0:
+            raise SimError(f"noise rate {self.noise_rate}: must be in [0, 1]")
 
 
 @dataclass
@@ -187,7 +193,7 @@ def record_episode(
     (``out`` None: run and time only; ``render`` False as well: physics only, no camera)."""
     if out is not None and not render:
         raise SimError("a recording needs its camera frames: render must be on when writing")
-    from sketchify.sim.skills import rollout
+    from sketchify.sim.skills import Perturbation, rollout
 
     try:
         scene = sample_scene(task, seed, distractors=config.distractors)
@@ -215,7 +221,8 @@ def record_episode(
             timings.encoding += t2 - t1
 
         t_start = time.perf_counter()
-        ok = rollout(scene, world, on_step)
+        noise = Perturbation(config.noise_m, config.noise_rate, seed) if config.noise_m > 0 else None
+        ok = rollout(scene, world, on_step, noise)
         timings.physics = time.perf_counter() - t_start - timings.rendering - timings.encoding
     finally:
         world.close()

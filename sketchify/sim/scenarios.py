@@ -11,6 +11,17 @@ kept, so every goal is reachable. Variants:
   ambiguous    2-3 instances of the named object (the paper's "the orange" among oranges); the
                drawer skills name no object and have no ambiguous variant
 
+and, for move_near only, the variants of the paper's H3 and H4:
+
+  distractors_after  (H3) the goal is made on the plain scene, then 5-9 distractors are added to
+                     the start state, clear of the objects, the expert's path and the goal spots:
+                     the goal image and sketches show none of them
+  spatial            (H4 T2) 2-3 instances of the named object; the instruction picks the target
+                     by a spatial word, as seen from the camera ("move the left apple near the
+                     blue can": left / right / nearest / farthest)
+  rainbow            (H4 T3) a row of blocks ordered by colour with one taken out; "complete the
+                     rainbow": put it back in its slot (success: every block near its slot)
+
 Scenario seeds are mapped into their own range (EVAL_SEED_BASE and up), so scenarios never
 repeat a scene that ``sketchify sim record`` makes for training from its small seeds. The same
 (skill, variant, seed, image size, styles) always gives the same Scenario.
@@ -28,17 +39,31 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, replace
 from types import MappingProxyType
 
 import numpy as np
 
+from sketchify.sim.catalogue import BY_NAME
 from sketchify.sim.errors import SimError
-from sketchify.sim.scene import TASKS, Scene, build_world, sample_scene
-from sketchify.sim.world import ARM_JOINTS, DRAWERS, FINGER_JOINTS, World
+from sketchify.sim.scene import (
+    TASKS,
+    Scene,
+    add_distractors,
+    build_world,
+    sample_rainbow,
+    sample_scene,
+)
+from sketchify.sim.world import ARM_JOINTS, CAMERA_EYE, DRAWERS, FINGER_JOINTS, World
 
-VARIANTS = ("plain", "distractors", "ambiguous")
+VARIANTS = ("plain", "distractors", "ambiguous", "distractors_after", "spatial", "rainbow")
+# Variants made for move_near only (H3 and H4): their goal and instruction are move_near's.
+MOVE_NEAR_VARIANTS = ("distractors_after", "spatial", "rainbow")
+SPATIAL_MARGIN_U = 0.05  # of the image width: the target must be this much further left / right
+SPATIAL_MARGIN_M = 0.04  # m: ... or this much nearer / farther from the camera than the others
+PATH_CLEAR_M = 0.07  # m: distractors_after keeps this far from the hand's path (below CLEAR_Z)
+PATH_CLEAR_Z = 0.35
 DISTRACTORS = (5, 9)  # inclusive range of extra objects in the "distractors" variant
 EVAL_SEED_BASE = 1_000_000
 ATTEMPTS = 8  # scene draws per scenario before giving up (the sampler or the expert may fail)
@@ -174,7 +199,9 @@ def _scene_for(skill: str, variant: str, seed: int, attempt: int) -> Scene:
     if variant == "distractors":
         k = int(np.random.default_rng([seed, TASKS.index(skill), attempt, 1]).integers(DISTRACTORS[0], DISTRACTORS[1] + 1))
         return sample_scene(skill, scene_seed, distractors=k)
-    return sample_scene(skill, scene_seed, ambiguous=variant == "ambiguous")
+    if variant == "rainbow":
+        return sample_rainbow(scene_seed)
+    return sample_scene(skill, scene_seed, ambiguous=variant in ("ambiguous", "spatial"))
 
 
 def _ambiguous_ok(scene: Scene) -> bool:
@@ -199,16 +226,27 @@ def make_scenario(skill: str, variant: str = "plain", seed: int = 0, image_size:
             scene = _scene_for(skill, variant, seed, attempt)
         except SceneError:
             continue
-        if variant == "ambiguous" and not _ambiguous_ok(scene):
+        if variant in ("ambiguous", "spatial") and not _ambiguous_ok(scene):
             continue
-        made = _run(scene, skill, variant, seed, image_size, styles)
+        if variant == "distractors_after":
+            made = _run_distractors_after(scene, skill, seed, attempt, image_size, styles)
+        elif variant == "spatial":
+            rng = np.random.default_rng([seed, TASKS.index(skill), attempt, 2])
+            made = _run(scene, skill, variant, seed, image_size, styles,
+                        adjust=lambda sc, world, rng=rng: _spatial_instruction(sc, world, rng))
+        else:
+            made = _run(scene, skill, variant, seed, image_size, styles)
         if made is not None:
             return made
     raise SimError(f"{skill}/{variant} seed {seed}: no solvable scene in {ATTEMPTS} draws")
 
 
 def _run(scene: Scene, skill: str, variant: str, seed: int, image_size: int,
-         styles: tuple[str, ...]) -> Scenario | None:
+         styles: tuple[str, ...], adjust: Callable[[Scene, World], Scene | None] | None = None,
+         path: list[tuple[float, float, float]] | None = None) -> Scenario | None:
+    """The scenario of ``scene`` if the expert solves it (else None). ``adjust(scene, world)``
+    may rewrite the scene once the world is built (None: refuse it); ``path`` collects the hand's
+    and the task objects' (x, y, z) at every control step."""
     from sketchify.sim.sketches import STYLES, draw_sketch, scene_parts
     from sketchify.sim.skills import rollout
 
@@ -216,8 +254,16 @@ def _run(scene: Scene, skill: str, variant: str, seed: int, image_size: int,
     final: dict = {}
     try:
         initial = capture_state(world)
+        if adjust is not None:
+            scene = adjust(scene, world)
+            if scene is None:
+                return None
+        task_objects = [world.objects[i] for i in (scene.target, scene.reference) if i is not None]
 
         def on_step(t: int, action: np.ndarray) -> None:
+            if path is not None:
+                path.append(tuple(map(float, world.ee_pose()[0])))
+                path.extend(tuple(map(float, world.object_pose(o)[0])) for o in task_objects)
             if action[10] == 1.0:  # the terminating step: the frame a recording ends with
                 final["rgb"], final["seg"] = world.render(segmentation=True)
                 final["state"], final["steps"] = capture_state(world), t + 1
@@ -241,11 +287,71 @@ def _run(scene: Scene, skill: str, variant: str, seed: int, image_size: int,
     )
 
 
+def _spatial_instruction(scene: Scene, world: World, rng: np.random.Generator) -> Scene | None:
+    """The scene with an instruction whose spatial word picks its target among the instances of
+    the named object, as the head camera sees them; None when no word picks it clearly."""
+    named = scene.placements[scene.target].name
+    same = [i for i, pl in enumerate(scene.placements) if pl.name == named]
+    pos = np.array([world.object_pose(world.objects[i])[0] for i in same])  # (K, 3)
+    u = world.project(pos)[:, 0] / world.image_size  # image x, 0 (left) .. 1 (right)
+    dist = np.linalg.norm(pos - np.asarray(CAMERA_EYE), axis=1)
+    t = same.index(scene.target)
+    others_u, others_d = np.delete(u, t), np.delete(dist, t)
+    words = [w for w, ok in (("left", u[t] < others_u.min() - SPATIAL_MARGIN_U),
+                             ("right", u[t] > others_u.max() + SPATIAL_MARGIN_U),
+                             ("nearest", dist[t] < others_d.min() - SPATIAL_MARGIN_M),
+                             ("farthest", dist[t] > others_d.max() + SPATIAL_MARGIN_M)) if ok]
+    if not words:
+        return None
+    word = words[int(rng.integers(len(words)))]
+    reference = scene.placements[scene.reference].name
+    return replace(scene, instruction=f"move the {word} {named} near the {reference}",
+                   meta={**scene.meta, "spatial": word})
+
+
+def _path_footprints(path: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+    """Footprints (x, y, r) the hand and what it carries sweep low over the counter."""
+    return [(x, y, PATH_CLEAR_M) for x, y, z in path if z < PATH_CLEAR_Z]
+
+
+def _run_distractors_after(scene: Scene, skill: str, seed: int, attempt: int, image_size: int,
+                           styles: tuple[str, ...]) -> Scenario | None:
+    """H3: the goal from the expert on the plain ``scene``; the start state with 5-9 distractors
+    added away from the expert's path and the goal spots, and still solved by the expert."""
+    from sketchify.sim.errors import SceneError
+    from sketchify.sim.skills import rollout
+
+    path: list[tuple[float, float, float]] = []
+    made = _run(scene, skill, "distractors_after", seed, image_size, styles, path=path)
+    if made is None:
+        return None
+    rng_key = (seed, TASKS.index(skill), attempt, 3)
+    k = int(np.random.default_rng(list(rng_key)).integers(DISTRACTORS[0], DISTRACTORS[1] + 1))
+    goal_spots = [(o.position[0], o.position[1], BY_NAME[o.name].radius + 0.02) for o in made.goal.objects]
+    try:
+        crowded = add_distractors(scene, k, rng_key, _path_footprints(path) + goal_spots)
+    except SceneError:
+        return None
+    world = build_world(crowded, image_size)
+    try:
+        initial = capture_state(world)
+        solved = rollout(crowded, world)  # the distractors leave the task solvable
+    finally:
+        world.close()
+    if not solved:
+        return None
+    extra = initial.objects[len(scene.placements):]  # the distractors stand still in the goal
+    goal = replace(made.goal, objects=made.goal.objects + extra)
+    return replace(made, scene=crowded, initial=initial, goal=goal)
+
+
 def _check(skill: str, variant: str) -> None:
     if skill not in TASKS:
         raise SimError(f"unknown skill {skill!r} (known: {', '.join(TASKS)})")
     if variant not in VARIANTS:
         raise SimError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS)})")
+    if variant in MOVE_NEAR_VARIANTS and skill != "move_near":
+        raise SimError(f"variant {variant!r} is made for move_near only, not {skill}")
     if variant == "ambiguous" and skill not in NAMED_SKILLS:
         raise SimError(f"{skill} names no object: it has no ambiguous variant (skills that do: {', '.join(NAMED_SKILLS)})")
 
@@ -257,7 +363,8 @@ def scenarios(skill: str | None = None, n: int = 10, variant: str = "plain", see
     if n < 0:
         raise SimError(f"n = {n}: must be >= 0")
     if skill is None:
-        skills = [s for s in TASKS if variant != "ambiguous" or s in NAMED_SKILLS]
+        skills = [s for s in TASKS if (variant != "ambiguous" or s in NAMED_SKILLS)
+                  and (variant not in MOVE_NEAR_VARIANTS or s == "move_near")]
     else:
         skills = [skill]
     return [make_scenario(s, variant, seed + i, image_size, styles) for s in skills for i in range(n)]

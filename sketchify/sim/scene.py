@@ -8,7 +8,7 @@ fixed number of rejection tries, then the scene is refused with a SceneError nam
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -157,7 +157,9 @@ def sample_scene(task: str, seed: int, distractors: int = 0, ambiguous: bool = F
             txy = layout.place(named.radius + 0.04)  # room for the open fingers
             if txy is None or math.hypot(txy[0] - ry[0], txy[1] - ry[1]) > 0.14:
                 break
-            layout.taken.pop()
+            layout.taken.pop()  # too near the reference: give the spot back, draw again
+        else:
+            txy = None  # every spot was too near and was given back: none is reserved
         if txy is None:
             raise SceneError(f"seed {seed}: no room for the target object")
         target = add(named, *txy)
@@ -255,3 +257,73 @@ def build_world(scene: Scene, image_size: int = 256) -> World:
         world.close()
         raise
     return world
+
+
+def add_distractors(scene: Scene, count: int, seed: tuple[int, ...],
+                    keep_clear: list[tuple[float, float, float]]) -> Scene:
+    """``scene`` with ``count`` catalogue objects added at the end of its placements, none of them
+    an item the scene already holds (the instruction stays unambiguous), each clear of the scene's
+    objects and of the footprints (x, y, r) in ``keep_clear`` (e.g. the expert's path and the goal
+    spots of a run made without them). SceneError when the counter has no room for them all."""
+    rng = np.random.default_rng(list(seed))
+    layout = _Layout(rng, list(keep_clear))
+    for pl in scene.placements:
+        if pl.pose != "drawer":
+            layout.taken.append((pl.x, pl.y, BY_NAME[pl.name].radius))
+    names = {pl.name for pl in scene.placements}
+    pool = [i for i in CATALOGUE if i.name not in names]
+    added: list[Placement] = []
+    for _ in range(count):
+        for _ in range(ITEM_DRAWS):
+            it = _pick(rng, pool)
+            xy = layout.place(it.radius, x_range=DISTRACTOR_X, y_range=DISTRACTOR_Y)
+            if xy is not None:
+                added.append(Placement(it.name, *xy, float(rng.uniform(-math.pi, math.pi))))
+                break
+    if len(added) < count:
+        raise SceneError(f"seed {scene.seed}: room for only {len(added)} of {count} distractors")
+    return replace(scene, placements=scene.placements + tuple(added), distractors=count)
+
+
+# The rainbow row (H4 T3): the blocks of the catalogue in spectral order (red, yellow, violet).
+RAINBOW = ("red block", "yellow block", "purple block")
+RAINBOW_TOL = 0.03  # m: how near its slot each block of a completed row must stand
+
+
+def sample_rainbow(seed: int) -> Scene:
+    """A row of the RAINBOW blocks along +y, one of them taken out and standing elsewhere on the
+    counter; the task is move_near with that block as the target, its row neighbour as the
+    reference, and the empty slot as a scene-level goal (``meta``: goal_xy, goal_tol, row, slots),
+    which ``skills.success`` checks: the row is complete when every block is near its slot."""
+    rng = np.random.default_rng([seed, 7301])
+    items = [BY_NAME[n] for n in RAINBOW]
+    pitch = near_distance(items[0], items[0])  # the expert sets a block down this far from another
+    missing = int(rng.integers(len(items)))
+    x = float(rng.uniform(REGION_X[0] + 0.05, REGION_X[1] - 0.05))
+    span = pitch * (len(items) - 1)
+    y0 = float(rng.uniform(REGION_Y[0] + 0.05, REGION_Y[1] - 0.05 - span))
+    slots = [(x, y0 + k * pitch) for k in range(len(items))]
+    layout = _Layout(rng, [(sx, sy, 0.05) for sx, sy in slots])  # the row and the hand around it
+    txy = None
+    for _ in range(TRIES):
+        txy = layout.place(items[missing].radius + 0.04)
+        if txy is None or min(math.hypot(txy[0] - sx, txy[1] - sy) for sx, sy in slots) > 0.14:
+            break
+        layout.taken.pop()
+    else:
+        txy = None
+    if txy is None:
+        raise SceneError(f"seed {seed}: no room for the rainbow's missing block")
+    row = [k for k in range(len(items)) if k != missing]
+    placements = [Placement(items[k].name, *slots[k], 0.0) for k in row]
+    placements.append(Placement(items[missing].name, *txy, float(rng.uniform(-math.pi, math.pi))))
+    ref = missing - 1 if missing > 0 else 1  # the neighbour on the slot's lower-y side, else above
+    direction = math.pi / 2 if missing > 0 else -math.pi / 2
+    ee = (float(rng.uniform(0.28, 0.38)), float(rng.uniform(-0.2, 0.0)), float(rng.uniform(0.30, 0.38)))
+    return Scene(
+        task="move_near", seed=seed, placements=tuple(placements),
+        drawers=tuple((name, 0.0) for name in DRAWERS), instruction="complete the rainbow",
+        ee_start=ee, target=len(placements) - 1, reference=row.index(ref), direction=direction,
+        meta={"goal_xy": list(slots[missing]), "goal_tol": RAINBOW_TOL,
+              "row": list(range(len(row))), "slots": [list(slots[k]) for k in row]},
+    )

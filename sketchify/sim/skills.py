@@ -62,6 +62,19 @@ def _free(world: World, obj: SimObject) -> bool:
     return held is None or held[0] != obj.uid
 
 
+def _slots_filled(scene: Scene, world: World) -> bool:
+    """A scene-level goal (the rainbow, scenarios.py): the target within ``goal_tol`` of
+    ``goal_xy`` and every object of ``row`` within it of its ``slots`` entry."""
+    tol = float(scene.meta["goal_tol"])
+    wanted = [(scene.target, scene.meta["goal_xy"])]
+    wanted += list(zip(scene.meta.get("row", ()), scene.meta.get("slots", ()), strict=True))
+    for index, (x, y) in wanted:
+        pos = world.object_pose(world.objects[index])[0]
+        if math.hypot(pos[0] - x, pos[1] - y) > tol:
+            return False
+    return True
+
+
 def success(scene: Scene, world: World) -> bool:
     """The skill's success predicate on the current sim state."""
     task = scene.task
@@ -72,6 +85,8 @@ def success(scene: Scene, world: World) -> bool:
     obj = world.objects[scene.target]
     if not _free(world, obj):
         return False
+    if task == "move_near" and "goal_xy" in scene.meta:
+        return _slots_filled(scene, world) and _on_counter(world, obj)
     if task == "move_near":
         ref = world.objects[scene.reference]
         a, b = world.object_pose(obj)[0], world.object_pose(ref)[0]
@@ -469,20 +484,63 @@ class Step:
     action: np.ndarray  # float32 (11,)
 
 
-def rollout(scene: Scene, world: World, on_step: Callable[[int, np.ndarray], None] | None = None) -> bool:
+@dataclass(frozen=True)
+class Perturbation:
+    """DART-style noise (Laskey et al. 2017) injected into the executed expert actions.
+
+    With probability ``rate`` a control step's position delta gets Gaussian noise of ``sigma_m``
+    metres per axis; the expert, which is closed-loop, corrects it on the next steps. A recorder
+    labels each frame with the expert's *clean* action, so a policy trained on it sees states off
+    the expert's path together with the action that leads back: the recovery data plain
+    behavioural cloning lacks. Steps that change the gripper command are never perturbed.
+    """
+
+    sigma_m: float = 0.0
+    rate: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.sigma_m <= MAX_DPOS:
+            raise ValueError(f"perturbation sigma {self.sigma_m} m: must be in [0, {MAX_DPOS}]")
+        if not 0.0 <= self.rate <= 1.0:
+            raise ValueError(f"perturbation rate {self.rate}: must be in [0, 1]")
+
+    def executor(self) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
+        """``execute(action, previous_action) -> the action to apply`` with a private generator."""
+        rng = np.random.default_rng([self.seed, 0xDA27])
+
+        def execute(action: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+            draw, noise = rng.random(), rng.normal(0.0, 1.0, 3)  # drawn every step: a fixed stream
+            if self.sigma_m == 0.0 or draw >= self.rate:
+                return action
+            if previous is not None and np.sign(action[6]) != np.sign(previous[6]):
+                return action
+            noisy = action.copy()
+            noisy[:3] = np.clip(noisy[:3] + self.sigma_m * noise, -MAX_DPOS, MAX_DPOS)
+            return noisy
+
+        return execute
+
+
+def rollout(scene: Scene, world: World, on_step: Callable[[int, np.ndarray], None] | None = None,
+            perturbation: Perturbation | None = None) -> bool:
     """Run the expert to its terminating step (or MAX_STEPS); True when the skill succeeded.
 
     ``on_step(t, action)`` is called before each action is applied, while the world shows the
-    observation the action was chosen from (the recorder renders there).
+    observation the action was chosen from (the recorder renders there); ``action`` is the
+    expert's own, also when ``perturbation`` changes what is executed.
     """
     expert = make_expert(scene, world)
+    execute = None if perturbation is None else perturbation.executor()
+    previous = None
     for t in range(MAX_STEPS):
         action = expert.act()
         if on_step is not None:
             on_step(t, action)
         if expert.done:
             break
-        world.apply(action)
+        world.apply(action if execute is None else execute(action, previous))
+        previous = action
     else:
         return False
     world.settle(60)

@@ -381,6 +381,18 @@ class World:
         seg_out = np.asarray(seg, dtype=np.int32).reshape(n, n) if segmentation else None
         return rgb, seg_out
 
+    def project(self, points_xyz: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (u right, v down; pixel i spans [i, i + 1)) of world points
+        (N, 3) in the head camera's image, (N, 2) float64."""
+        pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+        # PyBullet's matrices are column-major 4x4 tuples.
+        view = np.asarray(self._view, dtype=np.float64).reshape(4, 4).T
+        proj = np.asarray(self._proj, dtype=np.float64).reshape(4, 4).T
+        clip = (proj @ view @ np.hstack([pts, np.ones((len(pts), 1))]).T).T  # (N, 4)
+        ndc = clip[:, :2] / clip[:, 3:4]
+        n = self.image_size
+        return np.stack([(ndc[:, 0] + 1.0) * 0.5 * n, (1.0 - ndc[:, 1]) * 0.5 * n], axis=1)
+
     def close(self) -> None:
         if self.client >= 0:
             p.disconnect(physicsClientId=self.client)

@@ -1,8 +1,8 @@
 """Synthetic relabel shards for the policy tests, written with the real ShardWriter + manifest.
 
 Episode e: a block of its own colour slides across a grey table at a constant velocity; the
-actions are that velocity (x, y), a gripper that closes half way, and RT-1's mode flag
-(1 = arm, 2 = terminate on the last step). Goal = the last frame (JPEG), sketch = its inverted
+actions are that velocity (x, y), a gripper that closes half way, and the mode flag
+(0 = continue, 1 = terminate on the last step; docs/actions.md). Goal = the last frame (JPEG), sketch = its inverted
 Canny edges (PNG), instruction = "push the <colour> block <direction>".
 """
 
@@ -41,7 +41,7 @@ def synthetic_sample(index: int, frames: int = 8, size: int = 48) -> ShardSample
     start = (size / 2 - vx * scale * frames / 2, size / 2 - vy * scale * frames / 2)
     images = [_frame(size, (start[0] + vx * scale * t, start[1] + vy * scale * t), COLOURS[name])
               for t in range(frames)]
-    actions = np.array([[vx, vy, float(t >= frames // 2), 2.0 if t == frames - 1 else 1.0]
+    actions = np.array([[vx, vy, float(t >= frames // 2), 1.0 if t == frames - 1 else 0.0]
                         for t in range(frames)], np.float32)
     sketch = 255 - cv2.Canny(cv2.cvtColor(images[-1], cv2.COLOR_RGB2GRAY), 50, 150)
     key = f"ep_{index:03d}"
@@ -76,6 +76,22 @@ def write_synthetic_shards(out: Path, episodes: int = 4, per_shard: int = 2, fra
         "shards": [{**info.to_dict(), "recordings": [], "failures": []} for info in infos],
     })
     return out
+
+
+def token_accuracy(policy, shards: Path) -> float:
+    """Fraction of action tokens ``policy`` gets right over every step of every episode, run as a
+    robot would (eval mode, centred crop, one ``act`` per frame)."""
+    from sketchify.shards import open_shards
+
+    hits = total = 0
+    tok = policy.action_tokenizer
+    for sample in open_shards(shards):
+        policy.reset(sample.sketch_rgb())
+        for t in range(len(sample)):
+            action = policy.act(sample.frame_rgb(t))
+            hits += int((tok.tokenize(action) == tok.tokenize(sample.actions[t])).sum())
+            total += action.size
+    return hits / total
 
 
 @pytest.fixture

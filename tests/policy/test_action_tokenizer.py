@@ -22,12 +22,13 @@ def test_round_trip_within_half_a_bin(seed, dims, spread):
 
 
 def test_out_of_range_is_clipped_and_mode_is_a_class():
-    actions = np.array([[0.0, 1, 0], [1.0, 2, 5], [0.5, 1, 2]], np.float32)
+    # mode: 0 = continue, 1 = terminate (docs/actions.md); any small integer class works.
+    actions = np.array([[0.0, 0, 0], [1.0, 1, 5], [0.5, 0, 2]], np.float32)
     tok = ActionTokenizer.fit(actions, ["x", "mode", "terminate"])
     assert tok.discrete == (False, True, True)
-    tokens = tok.tokenize(np.array([[-3.0, 2, 5], [9.0, 1, 0]]))
-    assert tokens.tolist() == [[0, 2, 5], [255, 1, 0]]
-    assert tok.detokenize(tokens)[:, 1:].tolist() == [[2.0, 5.0], [1.0, 0.0]]  # classes exactly
+    tokens = tok.tokenize(np.array([[-3.0, 1, 5], [9.0, 0, 0]]))
+    assert tokens.tolist() == [[0, 1, 5], [255, 0, 0]]
+    assert tok.detokenize(tokens)[:, 1:].tolist() == [[1.0, 5.0], [0.0, 0.0]]  # classes exactly
 
 
 def test_constant_dim_and_dict_round_trip():

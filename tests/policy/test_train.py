@@ -20,23 +20,11 @@ from sketchify.policy.errors import PolicyError
 from sketchify.policy.train import learning_rate
 from sketchify.shards import open_shards
 
-from .conftest import write_synthetic_shards
+from .conftest import token_accuracy, write_synthetic_shards
 
 
 def _rows(path):
     return [row for row in map(json.loads, path.read_text().splitlines()) if "step" in row]
-
-
-def _eval_accuracy(policy, shards_dir):
-    hits = total = 0
-    tok = policy.action_tokenizer
-    for sample in open_shards(shards_dir):
-        policy.reset(sample.sketch_rgb())
-        for t in range(len(sample)):
-            action = policy.act(sample.frame_rgb(t))
-            hits += int((tok.tokenize(action) == tok.tokenize(sample.actions[t])).sum())
-            total += action.size
-    return hits / total
 
 
 def test_tiny_policy_overfits_a_handful_of_episodes(tmp_path):
@@ -47,7 +35,7 @@ def test_tiny_policy_overfits_a_handful_of_episodes(tmp_path):
     assert result.rows[0]["loss"] > 5.0  # ln(256) = 5.5: chance at the start
     policy = Policy.load(tmp_path / "run" / "policy.safetensors")
     # Every step of every episode, in eval mode with the centred crop, as a robot would run it.
-    assert _eval_accuracy(policy, shards) > 0.9
+    assert token_accuracy(policy, shards) > 0.9
 
 
 def _small_run(tmp_path, name, steps=8, **kw):
@@ -92,7 +80,7 @@ def test_save_load_gives_identical_outputs_and_act_matches_the_window(tmp_path):
     with torch.no_grad():
         net(frames, goal)  # non-trivial BatchNorm statistics, saved as buffers
     net.eval()
-    tok = ActionTokenizer.fit(np.array([[0, -1, 0], [1, 1, 2]], np.float32), ["x", "y", "mode"])
+    tok = ActionTokenizer.fit(np.array([[0, -1, 0], [1, 1, 1]], np.float32), ["x", "y", "mode"])
     save_policy(tmp_path / "p.safetensors", net, cfg, tok, {"note": "test"}, step=7)
     policy = Policy.load(tmp_path / "p.safetensors")
     assert policy.info["step"] == 7 and policy.action_tokenizer == tok
