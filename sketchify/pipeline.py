@@ -1,4 +1,4 @@
-"""Pipeline config: ``pipelines/*.toml`` -> frozen dataclasses (DESIGN.md, "Pipeline config").
+"""Pipeline config: ``pipelines/*.toml`` -> frozen dataclasses (docs/design.md, "Pipeline config").
 
 Every key has a default and the defaults auto-detect, so ``Pipeline()`` is the default pipeline.
 A file is validated against ``schemas/pipeline.schema.json`` first (unknown keys are an error that

@@ -1,4 +1,4 @@
-"""The in-memory Episode every stage after ingest consumes (DESIGN.md, "Episode")."""
+"""The in-memory Episode every stage after ingest consumes (docs/design.md, "Episode")."""
 
 from __future__ import annotations
 

@@ -647,7 +647,7 @@ def _image_entry(stream: Stream) -> dict[str, Any] | None:
 
 
 def inspect_recording(path: str | Path, pipeline: Pipeline | None = None) -> dict[str, Any]:
-    """The ``inspect --json`` entry of one recording (DESIGN.md); never raises for a bad file.
+    """The ``inspect --json`` entry of one recording (docs/design.md); never raises for a bad file.
 
     ``error`` is the one-line reason a file yields no episodes (unreadable or corrupt, undecodable
     images, too few frames, ...). A readable file whose image or action topic the pipeline cannot

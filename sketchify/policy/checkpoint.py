@@ -1,4 +1,4 @@
-"""Policy checkpoints in safetensors (DESIGN.md, "Checkpoints").
+"""Policy checkpoints in safetensors (docs/design.md, "Checkpoints").
 
 ``policy.safetensors``: the network's fp32 weights and buffers; the metadata holds JSON of the
 architecture (``policy_config``), the action tokenizer's statistics, the training config and the

@@ -1,4 +1,4 @@
-"""WebDataset-compatible tar shards: writer, reader, manifest (DESIGN.md, "Shards")."""
+"""WebDataset-compatible tar shards: writer, reader, manifest (docs/design.md, "Shards")."""
 
 from sketchify.shards.errors import ShardError
 from sketchify.shards.manifest import (

@@ -1,4 +1,4 @@
-"""ShardSample: one episode as stored in a WebDataset shard (DESIGN.md, "Shards")."""
+"""ShardSample: one episode as stored in a WebDataset shard (docs/design.md, "Shards")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``sketchify inspect``: JSON per DESIGN.md (validated against the schema), table, exit codes."""
+"""``sketchify inspect``: JSON per docs/design.md (validated against the schema), table, exit codes."""
 
 from __future__ import annotations
 
