@@ -101,19 +101,17 @@ def efficientnet(variant: str) -> dict[str, float]:
     return {"width_mult": width, "depth_mult": depth}
 
 
+# CI: trains in minutes on 2 CPU cores.
+_TINY = PolicyConfig(
+    image_size=64, width_mult=0.25, depth_mult=0.5, d_model=64, layers=2, heads=4,
+    ff_dim=128, dropout=0.0, instruction_dim=64, instruction_buckets=1024,
+)
+
 PRESETS: dict[str, PolicyConfig] = {
-    # CI: trains in minutes on 2 CPU cores.
-    "tiny": PolicyConfig(
-        image_size=64, width_mult=0.25, depth_mult=0.5, d_model=64, layers=2, heads=4,
-        ff_dim=128, dropout=0.0, instruction_dim=64, instruction_buckets=1024,
-    ),
+    "tiny": _TINY,
     # The closed-loop sim recipe on 2 CPU cores (examples/recipe_move_near.sh): tiny's network
     # with a 2-frame history, 4-step action chunks and coordinate channels.
-    "sim": PolicyConfig(
-        image_size=64, width_mult=0.25, depth_mult=0.5, d_model=64, layers=2, heads=4,
-        ff_dim=128, dropout=0.0, instruction_dim=64, instruction_buckets=1024,
-        history=2, chunk=4, coord_channels=True,
-    ),
+    "sim": dataclasses.replace(_TINY, history=2, chunk=4, coord_channels=True),
     # A quick real run on one GPU (or a patient CPU).
     "small": PolicyConfig(
         image_size=128, width_mult=0.5, depth_mult=1.0, d_model=256, layers=4, heads=4,

@@ -370,7 +370,7 @@ def train(cfg: TrainConfig, resume: bool = False,
         for group in optimizer.param_groups:
             group["lr"] = lr
         with autocast:
-            logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"))  # (B, D, A, K)
+            logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"))  # (B, D, C*A, K)
         loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"], batch.get("future"))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -29,6 +29,7 @@ import numpy as np
 
 from sketchify.sim.errors import SceneError, SimError
 from sketchify.sim.scene import TASKS, Scene, build_world, sample_scene
+from sketchify.sim.skills import Perturbation, rollout
 from sketchify.sim.world import CONTROL_HZ, DRAWERS, JOINT_NAMES, World
 
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
@@ -59,10 +60,11 @@ class RecordConfig:
             raise SimError(f"image size {self.image_size}: must be 16..1024")
         if not 1 <= self.jpeg_quality <= 100:
             raise SimError(f"jpeg quality {self.jpeg_quality}: must be 1..100")
-        if not 0.0 <= self.noise_m <= 0.05:
-            raise SimError(f"noise {self.noise_m} m: must be in [0, 0.05] (the largest step)")
-        if not 0.0 <= self.noise_rate <= 1.0:
-            raise SimError(f"noise rate {self.noise_rate}: must be in [0, 1]")
+        Perturbation(self.noise_m, self.noise_rate)  # checks the noise settings
+
+    def perturbation(self, seed: int) -> Perturbation | None:
+        """The DART noise of the episode of ``seed`` (None without noise)."""
+        return Perturbation(self.noise_m, self.noise_rate, seed) if self.noise_m > 0 else None
 
 
 @dataclass
@@ -193,8 +195,6 @@ def record_episode(
     (``out`` None: run and time only; ``render`` False as well: physics only, no camera)."""
     if out is not None and not render:
         raise SimError("a recording needs its camera frames: render must be on when writing")
-    from sketchify.sim.skills import Perturbation, rollout
-
     try:
         scene = sample_scene(task, seed, distractors=config.distractors)
     except SceneError as err:  # one crowded seed is a skipped episode, not a stopped run
@@ -221,8 +221,7 @@ def record_episode(
             timings.encoding += t2 - t1
 
         t_start = time.perf_counter()
-        noise = Perturbation(config.noise_m, config.noise_rate, seed) if config.noise_m > 0 else None
-        ok = rollout(scene, world, on_step, noise)
+        ok = rollout(scene, world, on_step, config.perturbation(seed))
         timings.physics = time.perf_counter() - t_start - timings.rendering - timings.encoding
     finally:
         world.close()

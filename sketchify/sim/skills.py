@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from sketchify.sim.errors import SimError
 from sketchify.sim.scene import Scene, grasp_height, near_distance
 from sketchify.sim.world import (
     CABINET_FRONT_X,
@@ -501,9 +502,9 @@ class Perturbation:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.sigma_m <= MAX_DPOS:
-            raise ValueError(f"perturbation sigma {self.sigma_m} m: must be in [0, {MAX_DPOS}]")
+            raise SimError(f"noise {self.sigma_m} m: must be in [0, {MAX_DPOS}] (the largest step)")
         if not 0.0 <= self.rate <= 1.0:
-            raise ValueError(f"perturbation rate {self.rate}: must be in [0, 1]")
+            raise SimError(f"noise rate {self.rate}: must be in [0, 1]")
 
     def executor(self) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
         """``execute(action, previous_action) -> the action to apply`` with a private generator."""

@@ -62,20 +62,25 @@ def synthetic_sample(index: int, frames: int = 8, size: int = 48) -> ShardSample
     )
 
 
-def write_synthetic_shards(out: Path, episodes: int = 4, per_shard: int = 2, frames: int = 8,
-                           size: int = 48) -> Path:
-    """A relabel-like output directory: shards + manifest.json."""
+def write_relabel_output(out: Path, samples: list[ShardSample], per_shard: int,
+                         tool: str = "tests/policy") -> Path:
+    """``samples`` as a relabel-like output directory: shards of ``per_shard`` + manifest.json."""
     out.mkdir(parents=True, exist_ok=True)
-    samples = [synthetic_sample(i, frames, size) for i in range(episodes)]
     infos = [write_shard(out / shard_name(i // per_shard), samples[i:i + per_shard])
-             for i in range(0, episodes, per_shard)]
+             for i in range(0, len(samples), per_shard)]
     write_manifest(out, {
-        "version": 1, "tool": "tests/policy", "seed": 0, "inputs": [], "complete": True,
+        "version": 1, "tool": tool, "seed": 0, "inputs": [], "complete": True,
         "config": {"pipeline": {}, "seed": 0, "episodes_per_shard": per_shard, "precision": "fp32"},
         "translator": {"path": None, "sha256": None}, "planned_shards": len(infos),
         "shards": [{**info.to_dict(), "recordings": [], "failures": []} for info in infos],
     })
     return out
+
+
+def write_synthetic_shards(out: Path, episodes: int = 4, per_shard: int = 2, frames: int = 8,
+                           size: int = 48) -> Path:
+    """A relabel-like output directory of ``episodes`` synthetic samples."""
+    return write_relabel_output(out, [synthetic_sample(i, frames, size) for i in range(episodes)], per_shard)
 
 
 def token_accuracy(policy, shards: Path) -> float:

@@ -22,7 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sketchify.shards import ShardSample, shard_name, write_manifest, write_shard
+from sketchify.shards import ShardSample
+
+from .conftest import write_relabel_output
 
 ACTION_NAMES = ["x", "y", "gripper", "mode"]
 TARGETS = ("left", "right")
@@ -127,18 +129,9 @@ def goal_use_sample(sc: GoalUseScene, which: str, constant_goal: bool = False,
 def write_goal_use_shards(out: Path, seeds: range, constant_goal: bool = False,
                           per_shard: int = 16) -> Path:
     """Both episodes (left and right target) of every scene in ``seeds``, as a relabel output."""
-    out.mkdir(parents=True, exist_ok=True)
     samples = [goal_use_sample(GoalUseScene.sample(s), which, constant_goal)
                for s in seeds for which in TARGETS]
-    infos = [write_shard(out / shard_name(i // per_shard), samples[i:i + per_shard])
-             for i in range(0, len(samples), per_shard)]
-    write_manifest(out, {
-        "version": 1, "tool": "tests/policy/goal_use", "seed": 0, "inputs": [], "complete": True,
-        "config": {"pipeline": {}, "seed": 0, "episodes_per_shard": per_shard, "precision": "fp32"},
-        "translator": {"path": None, "sha256": None}, "planned_shards": len(infos),
-        "shards": [{**info.to_dict(), "recordings": [], "failures": []} for info in infos],
-    })
-    return out
+    return write_relabel_output(out, samples, per_shard, tool="tests/policy/goal_use")
 
 
 def first_step_direction_accuracy(policy, seeds: range) -> float:

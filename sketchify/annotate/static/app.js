@@ -116,23 +116,20 @@ function change(edit) {
   updateButtons();
 }
 
-function undo() {
-  if (!state.undo.length) return;
-  state.redo.push(state.strokes);
-  state.strokes = state.undo.pop();
+// Undo and redo are one move between the two stacks: the current strokes go on one, the
+// strokes popped from the other become current.
+function travel(from, to) {
+  if (!from.length) return;
+  to.push(state.strokes);
+  state.strokes = from.pop();
   redraw();
   scheduleDraft();
   updateButtons();
 }
 
-function redo() {
-  if (!state.redo.length) return;
-  state.undo.push(state.strokes);
-  state.strokes = state.redo.pop();
-  redraw();
-  scheduleDraft();
-  updateButtons();
-}
+function undo() { travel(state.undo, state.redo); }
+
+function redo() { travel(state.redo, state.undo); }
 
 function clearAll() {
   if (state.strokes.length) change(() => { state.strokes = []; });
