@@ -1,19 +1,25 @@
 """Decoding + relabelling a LeRobot dataset vs PyAV decoding the same videos alone.
 
-    python benchmarks/lerobot_bench.py [--episodes 12] [--frames 150] [--size 256] [--vcodec h264]
+    nice -n 10 python benchmarks/lerobot_bench.py [--episodes 12] [--frames 150] [--size 256]
+        [--vcodec h264] [--repeat 5]
 
 Writes a v3.0 dataset (episodes back to back in one MP4 per camera, as LeRobot does) under a
-temporary folder, then times, in the same run:
+temporary folder, then times, in the same run, after one untimed warm-up round:
 
-* ``av alone``: PyAV opening each video and decoding every frame (threads as the reader sets
-  them), with and without the conversion to an RGB array every consumer needs;
+* ``av alone``: PyAV opening each video and decoding every frame, with PyAV's default threading
+  and with ``thread_type = "AUTO"`` (as the reader decodes), without and with the conversion to
+  an RGB array every consumer of the pixels needs. The faster setting of each is the baseline;
 * ``reader``: ``sketchify.episodes.read_recording`` (parquet rows, seek, decode, match by
   timestamp, JPEG once);
-* ``relabel``: the whole ``sketchify relabel`` job in-process with one worker, raw goals
-  (``image=1``: no translator) and, with ``--translator-mix``, the default goal mix (T runs on one
-  goal frame per episode).
+* ``relabel``: ``sketchify relabel DATASET OUT --goal-mix image=1 --workers 1`` in-process (raw
+  goals: no translator) and, with ``--translator-mix``, the default goal mix (T runs on one goal
+  frame per episode).
 
-Rates are frames per second; the ratio is what the issue's target (>= 0.70) is about.
+Rounds interleave the methods and each one's best round counts. Rates are frames per second;
+the rate ratios are what the issue's target (>= 0.70 of PyAV alone) is about. CPU ms per frame
+counts every thread of the process, so a ratio of those says how much more work a method does,
+whatever the load; the wall rates move with what else the machine runs (the load average is
+printed before and after).
 
     python benchmarks/lerobot_bench.py --round-trip examples/bags
 
@@ -23,10 +29,14 @@ measures the relabel -> export -> read -> relabel round trip per codec instead (
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
+import os
 import platform
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import av
@@ -102,23 +112,26 @@ def write_dataset(root: Path, episodes: int, frames: int, size: int, vcodec: str
     (root / "meta/info.json").write_text(json.dumps(info))
 
 
-def _timed(fn):
-    """(frames, wall seconds, CPU seconds of this process, all threads) of ``fn()``."""
+Timing = tuple[int, float, float]  # frames, wall seconds, CPU seconds (all threads)
+
+
+def _timed(fn: Callable[[], int]) -> Timing:
     wall, cpu = time.perf_counter(), time.process_time()
     n = fn()
     return n, time.perf_counter() - wall, time.process_time() - cpu
 
 
-def av_alone(root: Path, to_array: bool) -> tuple[int, float, float]:
-    return _timed(lambda: _decode_all(root, to_array))
+def av_alone(root: Path, to_array: bool, thread_type: str | None) -> Timing:
+    return _timed(lambda: _decode_all(root, to_array, thread_type))
 
 
-def _decode_all(root: Path, to_array: bool) -> int:
+def _decode_all(root: Path, to_array: bool, thread_type: str | None) -> int:
     n = 0
     for path in sorted((root / "videos").rglob("*.mp4")):
         with av.open(str(path)) as c:
             stream = c.streams.video[0]
-            stream.thread_type = "AUTO"  # as the reader decodes
+            if thread_type is not None:
+                stream.thread_type = thread_type
             for frame in c.decode(stream):
                 if to_array:
                     frame.to_ndarray(format="rgb24")
@@ -126,39 +139,44 @@ def _decode_all(root: Path, to_array: bool) -> int:
     return n
 
 
-def reader(root: Path) -> tuple[int, float, float]:
+def reader(root: Path) -> Timing:
     from sketchify.episodes import read_recording
 
     return _timed(lambda: sum(len(e) for e in read_recording(root)))
 
 
-def relabel(root: Path, out: Path, mix: dict[str, float]) -> tuple[int, float, float]:
-    from sketchify.pipeline import GoalConfig, Pipeline
-    from sketchify.relabel import RelabelConfig
-    from sketchify.relabel import relabel as run
+def _relabel_cli(inputs: Path, out: Path, *extra: str) -> int:
+    """``sketchify relabel INPUTS OUT --workers 1 ...`` in-process; its exit code."""
+    from sketchify.cli import main
 
-    pipe = Pipeline(goal=GoalConfig(mix=mix))
-    config = RelabelConfig(inputs=(str(root),), out=str(out), pipeline=pipe, workers=1, progress=False)
-    return _timed(lambda: run(config).steps)
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return main(["relabel", str(inputs), str(out), "--workers", "1", "--no-progress", *extra])
+
+
+def relabel(root: Path, out: Path, mix: str | None) -> Timing:
+    def run() -> int:
+        code = _relabel_cli(root, out, *(("--goal-mix", mix) if mix else ()))
+        if code != 0:
+            raise SystemExit(f"sketchify relabel {root} exited {code}")
+        return int(json.loads((out / "manifest.json").read_text())["totals"]["steps"])
+
+    return _timed(run)
 
 
 def round_trip(recordings: Path, tmp: Path, vcodecs: list[str]) -> None:
     """relabel -> export -> read back -> relabel again: equal keys, actions, state, stamps and
     instructions, and the PSNR of every frame of the second relabel against the first."""
     from sketchify.export import ExportConfig, export_lerobot
-    from sketchify.pipeline import Pipeline
-    from sketchify.relabel import RelabelConfig
-    from sketchify.relabel import relabel as run
     from sketchify.shards import open_shards
 
     first = tmp / "rt-first"
-    run(RelabelConfig(inputs=(str(recordings),), out=str(first), pipeline=Pipeline(), workers=1, progress=False))
+    assert _relabel_cli(recordings, first) == 0
     before = {s.key: s for s in open_shards(first)}
     for vcodec in vcodecs:
         dest, again = tmp / f"rt-{vcodec}", tmp / f"rt-{vcodec}-again"
         export_lerobot(ExportConfig(str(first), str(dest), vcodec=vcodec, progress=False))
         size = sum(p.stat().st_size for p in (dest / "videos").rglob("*.mp4"))
-        run(RelabelConfig(inputs=(str(dest),), out=str(again), pipeline=Pipeline(), workers=1, progress=False))
+        assert _relabel_cli(dest, again) == 0
         after = {s.key: s for s in open_shards(again)}
         same = sorted(after) == sorted(before) and all(
             np.array_equal(a.actions, after[k].actions) and np.array_equal(a.timestamps, after[k].timestamps)
@@ -187,13 +205,47 @@ def _cpu() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _methods(root: Path, tmp: Path, translator_mix: bool) -> dict[str, Callable[[], Timing]]:
+    outs = iter(range(1_000_000))
+
+    def job(mix: str | None) -> Callable[[], Timing]:
+        return lambda: relabel(root, tmp / f"out{next(outs)}", mix)
+
+    runs: dict[str, Callable[[], Timing]] = {}
+    for thread_type in (None, "AUTO"):
+        label = "default threads" if thread_type is None else f"thread_type {thread_type}"
+        runs[f"av alone, decode only, {label}"] = lambda t=thread_type: av_alone(root, False, t)
+        runs[f"av alone, decode + RGB, {label}"] = lambda t=thread_type: av_alone(root, True, t)
+    runs["reader (decode, match, JPEG)"] = lambda: reader(root)
+    runs["relabel, raw goals (image=1)"] = job("image=1")
+    if translator_mix:
+        runs["relabel, default goal mix (T)"] = job(None)
+    return runs
+
+
+def _report(best: dict[str, Timing]) -> None:
+    for name, (n, wall, cpu) in best.items():
+        print(f"{name:40s} {n:6d} frames {wall:7.3f} s {n / wall:8.1f} frames/s  {1e3 * cpu / n:6.3f} ms CPU/frame")
+    ours = [k for k in best if not k.startswith("av alone")]
+    for kind in ("decode only", "decode + RGB"):
+        base = max((k for k in best if k.startswith(f"av alone, {kind}")), key=lambda k: best[k][0] / best[k][1])
+        bn, bw, bc = best[base]
+        for name in ours:
+            n, w, c = best[name]
+            print(f"{name} / {base}: rate {(n / w) / (bn / bw):.2f}, CPU {(bc / bn) / (c / n):.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=12)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--vcodec", choices=sorted(ENCODERS), default="h264")
-    ap.add_argument("--repeat", type=int, default=3, help="best of N for each measurement")
+    ap.add_argument("--repeat", type=int, default=5, help="best of N for each measurement")
     ap.add_argument("--translator-mix", action="store_true", help="also relabel with the default goal mix (T)")
     ap.add_argument(
         "--round-trip", metavar="RECORDINGS", type=Path, default=None,
@@ -205,40 +257,23 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             round_trip(args.round_trip, Path(tmp), ["h264", "av1", "mpeg4"])
         return
-    print(f"CPU: {_cpu()}; PyAV {av.__version__}; {args.episodes} episodes x {args.frames} frames, "
-          f"{args.size}x{args.size} {args.vcodec}")  # fmt: skip
+    print(f"CPU: {_cpu()} ({os.cpu_count()} cores); PyAV {av.__version__}; {args.episodes} episodes x "
+          f"{args.frames} frames, {args.size}x{args.size} {args.vcodec}; load average {_load()}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "bench"
         write_dataset(root, args.episodes, args.frames, args.size, args.vcodec)
-        runs = {
-            "av alone, decode only": lambda: av_alone(root, False),
-            "av alone, decode + RGB array": lambda: av_alone(root, True),
-            "reader (decode, match, JPEG)": lambda: reader(root),
-        }
-        k = [0]
-
-        def job(mix: dict[str, float]):
-            k[0] += 1
-            return relabel(root, Path(tmp) / f"out{k[0]}", mix)
-
-        runs["relabel, raw goals (image=1)"] = lambda: job({"image": 1.0})
-        if args.translator_mix:
-            runs["relabel, default goal mix (T)"] = lambda: job({"line": 0.4, "color": 0.2, "sobel": 0.2, "image": 0.2})
-        # Rounds interleave the methods, so a load change on a shared machine hits them alike;
-        # each method's best round counts. CPU seconds (all threads) are less load-sensitive.
-        best: dict[str, tuple[int, float, float]] = {}
+        runs = _methods(root, Path(tmp), args.translator_mix)
+        for fn in runs.values():  # warm-up: imports, file cache, first-call costs
+            fn()
+        best: dict[str, Timing] = {}
         for _ in range(args.repeat):
             for name, fn in runs.items():
                 r = fn()
                 if name not in best or r[1] < best[name][1]:
                     best[name] = r
-        for name, (n, wall, cpu) in best.items():
-            print(f"{name:34s} {n:6d} frames {wall:7.3f} s {n / wall:8.1f} frames/s  {1e3 * cpu / n:6.2f} ms CPU/frame")
-        for base in ("av alone, decode only", "av alone, decode + RGB array"):
-            bn, bw, bc = best[base]
-            for name in list(runs)[2:]:
-                n, w, c = best[name]
-                print(f"{name} / {base}: rate {(n / w) / (bn / bw):.2f}, CPU {(bc / bn) / (c / n):.2f}")
+        _report(best)
+    print(f"load average after: {_load()}")
+
 
 if __name__ == "__main__":
     main()

@@ -1,28 +1,39 @@
-"""How close is ``sketchify relabel`` to what the machine allows?
+"""How close is ``sketchify relabel`` to what the machine allows, and what does a worker hold?
 
 On generated recordings (default 200 episodes x 40 frames of 256x256 JPEG, plain MCAP files made
-with the same scene as examples/make_examples.py), for each worker count 1..N this measures:
+with the same scene as examples/make_examples.py), for each engine and worker count this prints,
+every column measured here:
 
-- **relabel**: the full job (read, decode the goal, T, A, write shards), wall time;
-- **I/O floor**: read every message of every recording and write the same bytes to a tar file,
-  no decoding or processing, with the same number of processes;
-- **translator floor**: the goal frames that need T (the same ones relabel sends, chosen by the
-  mix) decoded and pushed through T alone, in the same batches, with the same processes and
-  threads per process.
+- ``wall``: the whole job in a fresh process (interpreter, imports, plan, workers, T, shards);
+- ``start``: the same for a one-episode input (what a run costs before it does any work);
+- ``ep/s``, ``frames/s``: over ``wall``; ``frames/s>start``: over ``wall - start``, the rate once
+  the workers run (the fixed start-up excluded);
+- ``io``: the I/O floor: every message of every recording read with the mcap library (chunks
+  decompressed, CRCs checked; no CDR or image decoding) and its bytes written into tar files,
+  fsynced, with the same number of processes;
+- ``T``: the translator floor: the goal frames relabel sends to T (the same ones, chosen by the
+  mix) decoded and pushed through T alone, in the same batches, with the same processes;
+- ``bound``: 1.25 x (io + T) / workers + start, the issue's target for ``wall``;
+- ``rss/worker``: the peak RSS of the largest process that ran parts (the main process with one
+  local worker).
 
-It prints episodes/s, frames/s and the ratio wall / max(floors) (the target is <= 1.25).
+With ``--big-mb N`` it also relabels one recording of about N MB (large noise frames) with 1 and
+2 workers and prints the peak RSS per worker.
 
-    python benchmarks/relabel_bench.py                       # the full run (takes a while)
-    python benchmarks/relabel_bench.py --episodes 16 --frames 8 --workers 1,2   # quick check
+    python benchmarks/relabel_bench.py --episodes 200 --frames 40 --size 256      # the issue's run
+    python benchmarks/relabel_bench.py --episodes 16 --frames 8 --workers 1,2     # a quick check
+    python benchmarks/relabel_bench.py --engines local,ray --big-mb 2000          # Ray, and RSS
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import json
 import multiprocessing
 import os
 import shutil
+import subprocess
 import sys
 import tarfile
 import tempfile
@@ -31,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "examples"))
 
 
 def make_recordings(directory: Path, episodes: int, frames: int, size: int) -> list[Path]:
@@ -56,11 +68,37 @@ def make_recordings(directory: Path, episodes: int, frames: int, size: int) -> l
     return paths
 
 
+def make_big_recording(path: Path, megabytes: int, side: int = 1024) -> int:
+    """One MCAP recording of about ``megabytes`` MB: noise JPEGs (incompressible, ~0.5 MB each,
+    a few distinct ones reused) with an action per frame. Returns the frame count."""
+    import cv2
+
+    from sketchify.episodes.writer import RecordingWriter, header
+
+    rng = np.random.default_rng(0)
+    jpegs = [
+        cv2.imencode(".jpg", rng.integers(0, 255, (side, side, 3), np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+        for _ in range(4)
+    ]  # fmt: skip
+    frames = max(2, megabytes * 1_000_000 // len(jpegs[0]))
+    layout = {"dim": [{"label": f"a{i}", "size": 1, "stride": 1} for i in range(7)]}
+    start, period = 1_700_000_000_000_000_000, 100_000_000
+    with RecordingWriter(path, "mcap") as w:
+        w.write("/instruction", "std_msgs/msg/String", start, {"data": "a long episode"})
+        for t in range(frames):
+            ns = start + t * period
+            msg = {"header": header(ns, "camera"), "format": "jpeg", "data": jpegs[t % len(jpegs)]}
+            w.write("/camera/image/compressed", "sensor_msgs/msg/CompressedImage", ns, msg)
+            w.write("/action", "std_msgs/msg/Float32MultiArray", ns + 3_000_000,
+                    {"layout": layout, "data": rng.standard_normal(7).astype(np.float32)})  # fmt: skip
+    return frames
+
+
 # -- the I/O floor -----------------------------------------------------------------------------
 
 
 def _copy_messages(args: tuple[list[str], str]) -> int:
-    """Read every message of the recordings and write their bytes to one tar: no processing."""
+    """Read every message of the recordings and write their bytes to one tar: no decoding."""
     from mcap.reader import make_reader
 
     paths, tar_path = args
@@ -78,18 +116,15 @@ def _copy_messages(args: tuple[list[str], str]) -> int:
     return n
 
 
-def io_floor(paths: list[Path], workers: int, per_shard: int, out: Path) -> float:
-    groups = [[str(p) for p in paths[i : i + per_shard]] for i in range(0, len(paths), per_shard)]
+def io_floor(paths: list[Path], workers: int, per_part: int, out: Path) -> float:
+    groups = [[str(p) for p in paths[i : i + per_part]] for i in range(0, len(paths), per_part)]
     tasks = [(g, str(out / f"io-{k:06d}.tar")) for k, g in enumerate(groups)]
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    if workers == 1:
-        for task in tasks:
-            _copy_messages(task)
-    else:
-        with _ctx().Pool(workers) as pool:
-            pool.map(_copy_messages, tasks)
-    return time.perf_counter() - t0
+    with _ctx().Pool(workers) as pool:
+        pool.map(_noop, range(workers))  # process start-up is not part of the floor
+        t0 = time.perf_counter()
+        pool.map(_copy_messages, tasks, chunksize=1)
+        return time.perf_counter() - t0
 
 
 # -- the translator floor ----------------------------------------------------------------------
@@ -115,16 +150,14 @@ def _translate(goals: list[bytes]) -> int:
     return len(goals)
 
 
-def goal_frames(
-    paths: list[Path], seed: int, mix: dict[str, float], per_shard: int
-) -> list[list[bytes]]:
-    """Per shard (as relabel plans them), the last JPEG of each recording whose goal kind needs T
+def goal_frames(paths: list[Path], seed: int, mix: dict[str, float], per_part: int) -> list[list[bytes]]:
+    """Per part (as relabel plans them), the last JPEG of each recording whose goal kind needs T
     (as relabel chooses it)."""
     from mcap.reader import make_reader
 
-    from sketchify.augment import choose_kind, needs_translator
+    from sketchify.relabel.augment import choose_kind, needs_translator
 
-    goals: list[list[bytes]] = [[] for _ in range(0, len(paths), per_shard)]
+    goals: list[list[bytes]] = [[] for _ in range(0, len(paths), per_part)]
     for i, path in enumerate(paths):
         if not needs_translator(choose_kind(seed, path.stem, mix)):
             continue
@@ -135,26 +168,14 @@ def goal_frames(
                     last = message.data
         # A CDR CompressedImage ends with the JPEG bytes: find them from the SOI marker.
         assert last is not None
-        goals[i // per_shard].append(bytes(last[last.find(b"\xff\xd8\xff") :]))
+        goals[i // per_part].append(bytes(last[last.find(b"\xff\xd8\xff") :]))
     return goals
 
 
 def translator_floor(
-    goals: list[list[bytes]],
-    workers: int,
-    threads: int,
-    batch: int,
-    translator: str | None,
-    precision: str,
+    goals: list[list[bytes]], workers: int, threads: int, batch: int, translator: str | None, precision: str
 ) -> float:
-    # Batched within each shard, as relabel does.
     batches = [g[j : j + batch] for g in goals for j in range(0, len(g), batch)]
-    if workers == 1:
-        _t_init(translator, precision, batch, threads)
-        t0 = time.perf_counter()
-        for b in batches:
-            _translate(b)
-        return time.perf_counter() - t0
     with _ctx().Pool(
         workers, initializer=_t_init, initargs=(translator, precision, batch, threads)
     ) as pool:
@@ -168,39 +189,37 @@ def _noop(_: int) -> None:
     time.sleep(0.2)
 
 
-# -- relabel -----------------------------------------------------------------------------------
+# -- relabel, in a fresh process -----------------------------------------------------------------
+
+_RUN = """
+import json, resource, sys
+from sketchify.relabel import RelabelConfig, relabel
+summary = relabel(RelabelConfig(**json.loads(sys.argv[1])))
+own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"episodes": summary.episodes, "steps": summary.steps,
+                  "workers": sorted(summary.workers), "peak_rss_kb": summary.peak_rss_kb or own}))
+"""
 
 
-def relabel_wall(
-    data: Path,
-    out: Path,
-    workers: int,
-    threads: int,
-    per_shard: int,
-    batch: int,
-    translator: str | None,
-    precision: str,
-    seed: int,
-) -> tuple[float, int, int]:
-    from sketchify.relabel import RelabelConfig, relabel
-
-    if out.exists():
-        shutil.rmtree(out)
-    config = RelabelConfig(
-        inputs=(str(data),),
-        out=str(out),
-        translator=translator,
-        workers=workers,
-        threads=threads,
-        seed=seed,
-        episodes_per_shard=per_shard,
-        precision=precision,
-        batch_size=batch,
-        progress=False,
-    )
+def relabel_run(data: Path, out: Path, workers: int, engine: str, args: argparse.Namespace) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    config = {
+        "inputs": [str(data)], "out": str(out), "translator": args.translator, "workers": workers,
+        "threads": args.threads, "seed": args.seed, "episodes_per_shard": args.episodes_per_shard,
+        "precision": args.precision, "batch_size": args.batch_size, "progress": False,
+        "engine": engine,
+    }  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     t0 = time.perf_counter()
-    summary = relabel(config)
-    return time.perf_counter() - t0, summary.episodes, summary.steps
+    proc = subprocess.run(
+        [sys.executable, "-c", _RUN, json.dumps(config)], capture_output=True, text=True, env=env, cwd=REPO
+    )  # fmt: skip
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"relabel ({engine}, {workers} workers) failed:\n{proc.stderr}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["wall"] = wall
+    return result
 
 
 def _ctx():
@@ -215,33 +234,53 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description="relabel throughput beside its I/O and translator floors")
+    p.add_argument("--episodes", type=int, default=200, help="generated episodes (recordings)")
+    p.add_argument("--frames", type=int, default=40, help="frames per episode")
+    p.add_argument("--size", type=int, default=256, help="image side in pixels")
+    p.add_argument("--workers", default=None, help="worker counts, e.g. 1,2,4 (default: 1..cores)")
+    p.add_argument("--engines", default="local", help="engines to run: local, ray or local,ray")
+    p.add_argument("--episodes-per-shard", type=int, default=16, help="episodes per shard")
+    p.add_argument("--batch-size", type=int, default=8, help="goal frames per T call (and per part)")
+    p.add_argument("--translator", default=None, help="checkpoint (default: the bundled one)")
+    p.add_argument("--precision", default="auto", choices=("auto", "fast", "fp32", "bf16"), help="T precision")
+    p.add_argument("--seed", type=int, default=0, help="relabel seed")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (relabel --threads)")
+    p.add_argument("--data", type=Path, default=None, help="keep/reuse generated recordings here")
+    p.add_argument("--big-mb", type=int, default=0, help="also relabel one recording of this many MB")
+    p.add_argument("--repeat", type=int, default=1, help="runs per row (the fastest is printed)")
+    p.add_argument("--plan", type=int, default=0, help="also time planning of this many recordings")
+    return p
+
+
+def _row(engine: str, w: int, runs: list[dict], start: float, io_s: float, t_s: float) -> str:
+    best = min(runs, key=lambda r: r["wall"])
+    wall, eps, steps = best["wall"], best["episodes"], best["steps"]
+    bound = 1.25 * (io_s + t_s) / w + start
+    # "n/a" when the one-episode run took longer than the whole job (the machine's load changed)
+    after = f"{steps / (wall - start):.0f}" if wall > start else "n/a"
+    return (
+        f"{engine:6s} {w:7d} {len(best['workers']):6d}  {wall:6.2f}  {start:6.2f}  {eps / wall:6.1f}  "
+        f"{steps / wall:8.0f}  {after:>14s}  {io_s:5.2f}  {t_s:5.2f}  "
+        f"{bound:6.2f}  {wall / bound:10.2f}  {best['peak_rss_kb'] / 1024:10.0f}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description="relabel throughput beside its I/O and translator floors"
-    )
-    parser.add_argument("--episodes", type=int, default=200, help="generated episodes (recordings)")
-    parser.add_argument("--frames", type=int, default=40, help="frames per episode")
-    parser.add_argument("--size", type=int, default=256, help="image side in pixels")
-    parser.add_argument(
-        "--workers", default=None, help="worker counts, e.g. 1,2,4 (default: 1..cores)"
-    )
-    parser.add_argument("--episodes-per-shard", type=int, default=16, help="episodes per shard")
-    parser.add_argument("--batch-size", type=int, default=8, help="goal frames per translator call")
-    parser.add_argument("--translator", default=None, help="checkpoint (default: the bundled one)")
-    parser.add_argument(
-        "--precision", default="auto", choices=("auto", "fp32", "bf16"), help="T precision"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="relabel seed")
-    parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads per worker (relabel --threads)"
-    )
-    parser.add_argument(
-        "--data", type=Path, default=None, help="keep/reuse generated recordings here"
-    )
-    args = parser.parse_args(argv)
-    counts = (
-        [int(w) for w in args.workers.split(",")] if args.workers else list(range(1, _cores() + 1))
-    )
+    args = _parser().parse_args(argv)
+    counts = [int(w) for w in args.workers.split(",")] if args.workers else list(range(1, _cores() + 1))
+    engines = [e.strip() for e in args.engines.split(",")]
 
     from sketchify.pipeline import Pipeline
 
@@ -253,38 +292,75 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             shutil.rmtree(data, ignore_errors=True)
             paths = make_recordings(data, args.episodes, args.frames, args.size)
-            print(
-                f"generated {len(paths)} recordings in {time.perf_counter() - t0:.1f} s",
-                file=sys.stderr,
-            )
+            print(f"generated {len(paths)} recordings in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        one = tmp / "one"
+        one.mkdir()
+        shutil.copy(paths[0], one / paths[0].name)
         mb = sum(p.stat().st_size for p in paths) / 1e6
-        goals = goal_frames(paths, args.seed, dict(Pipeline().goal.mix), args.episodes_per_shard)
+        goals = goal_frames(paths, args.seed, dict(Pipeline().goal.mix), args.batch_size)
         print(
             f"# {len(paths)} episodes x {args.frames} frames of {args.size}x{args.size} JPEG ({mb:.1f} MB), "
-            f"{sum(map(len, goals))} goals need T; {_cores()} cores; {args.threads} threads/worker; "
-            f"precision {args.precision}; "
-            f"{args.episodes_per_shard} episodes/shard"
+            f"{sum(map(len, goals))} goals need T; {_cpu_name()}, {_cores()} cores; "
+            f"{args.threads} threads/worker; precision {args.precision}; "
+            f"{args.episodes_per_shard} episodes/shard, {args.batch_size} per part"
         )
-        print("workers  relabel_s  episodes/s  frames/s  io_floor_s  T_floor_s  wall/max(floor)")
-        for w in counts:
-            io_s = io_floor(paths, w, args.episodes_per_shard, tmp / f"io{w}")
-            t_s = translator_floor(
-                goals, w, args.threads, args.batch_size, args.translator, args.precision
-            )
-            wall, eps, steps = relabel_wall(
-                data, tmp / f"out{w}", w, args.threads, args.episodes_per_shard, args.batch_size, args.translator,
-                args.precision, args.seed,
-            )  # fmt: skip
-            floor = max(io_s, t_s)
-            print(
-                f"{w:7d}  {wall:9.2f}  {eps / wall:10.1f}  {steps / wall:8.0f}  {io_s:10.2f}  "
-                f"{t_s:9.2f}  {wall / floor:15.2f}"
-            )
-            shutil.rmtree(tmp / f"out{w}", ignore_errors=True)
-            shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
+        print("engine workers procs  wall_s start_s  ep/s  frames/s  frames/s>start  io_s   T_s  "
+              "bound_s  wall/bound  rss/worker_MB")  # fmt: skip
+        for engine in engines:
+            for w in counts:
+                io_s = io_floor(paths, w, args.batch_size, tmp / f"io{w}")
+                t_s = translator_floor(goals, w, args.threads, args.batch_size, args.translator, args.precision)
+                start = min(relabel_run(one, tmp / "o1", w, engine, args)["wall"] for _ in range(args.repeat))
+                runs = [relabel_run(data, tmp / f"out{w}", w, engine, args) for _ in range(args.repeat)]
+                print(_row(engine, w, runs, start, io_s, t_s), flush=True)
+                shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
+        if args.plan:
+            _planning(tmp, paths, args.plan)
+        if args.big_mb:
+            _big(tmp, args, counts)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
+
+
+def _planning(tmp: Path, paths: list[Path], n: int) -> None:
+    """The plan of ``n`` recordings (copies of the generated ones), split by file and by gap:
+    from indexes only, plus the inputs' fingerprints for the manifest."""
+    from sketchify.pipeline import EpisodesConfig, Pipeline
+    from sketchify.relabel.job import _inputs
+    from sketchify.relabel.plan import find_inputs, make_plan
+
+    many = tmp / "many"
+    many.mkdir()
+    for i in range(n):
+        shutil.copy(paths[i % len(paths)], many / f"rec_{i:06d}.mcap")
+    for split in ("file", "gap"):
+        pipeline = Pipeline().replace(episodes=EpisodesConfig(split=split))
+        t0 = time.perf_counter()
+        shards = make_plan(find_inputs([str(many)], pipeline), pipeline, per_shard=16, per_part=8)
+        t1 = time.perf_counter()
+        _inputs(shards)
+        t2 = time.perf_counter()
+        print(f"# plan of {n} recordings, split {split}: {t1 - t0:.2f} s from indexes, "
+              f"{t2 - t1:.2f} s fingerprints; {sum(s.episodes for s in shards)} episodes planned")  # fmt: skip
+
+
+def _big(tmp: Path, args: argparse.Namespace, counts: list[int]) -> None:
+    big = tmp / "big"
+    big.mkdir()
+    t0 = time.perf_counter()
+    frames = make_big_recording(big / "long_episode.mcap", args.big_mb)
+    # Two copies, so that two workers have one each.
+    shutil.copy(big / "long_episode.mcap", big / "long_episode_2.mcap")
+    size = (big / "long_episode.mcap").stat().st_size / 1e6
+    print(f"# 2 recordings of {size:.0f} MB ({frames} frames of 1024x1024 noise JPEG each), "
+          f"made in {time.perf_counter() - t0:.0f} s")  # fmt: skip
+    print("workers  wall_s  peak_rss/worker_MB")
+    one_each = argparse.Namespace(**{**vars(args), "batch_size": 1})  # a part per recording
+    for w in counts:
+        r = relabel_run(big, tmp / "big_out", w, "local", one_each)
+        print(f"{w:7d}  {r['wall']:6.1f}  {r['peak_rss_kb'] / 1024:18.0f}", flush=True)
+        shutil.rmtree(tmp / "big_out", ignore_errors=True)
 
 
 if __name__ == "__main__":

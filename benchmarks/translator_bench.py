@@ -2,9 +2,13 @@
 
 All figures come from one run on the same images and weights:
 
-1. naive: PhotoSketch's test loop, image by image: decode, PIL-bicubic resize, ToTensor/Normalize,
-   the upstream-structured generator in train mode (never ``.eval()``), batch 1, fp32, NCHW,
-   truncation to uint8, resize back, PNG write;
+1. naive, the "PhotoSketch loop": PhotoSketch's test loop rebuilt from OUR generator
+   (``generators.py``, the upstream module tree) and OUR PIL-exact resampler (``resample.py``), not
+   PhotoSketch's code: image by image on decoded images, PIL-bicubic resize, ToTensor/Normalize,
+   the generator in train mode (never ``.eval()``), batch 1, fp32, eager, NCHW, all cores as
+   intra-op threads, truncation to uint8, resize back (no file I/O: that only flatters us).
+   One warm-up image first; it runs before and after ours, and the two runs are averaged, so a
+   change of load on a shared machine does not favour either side;
 2. ours, in process, at each precision (``Translator.translate`` on decoded images, resizes
    included): ``fast`` (fp32 with Winograd 3x3 convs, what ``auto`` picks on CPUs without native
    bf16), ``fp32`` (exact) and ``bf16``, image-by-image forward (the CPU default; ``--batched``
@@ -15,13 +19,14 @@ All figures come from one run on the same images and weights:
    decode, write) on the same files, against the naive loop's in-process time;
 5. gray-level differences against the naive loop (and bf16 against ours fp32).
 
-    python benchmarks/translator_bench.py                 # 64 images of 480x640, full run
+    python benchmarks/translator_bench.py --precisions fast   # 64 images of 480x640 (the issue's)
     python benchmarks/translator_bench.py --images 4 --load-size 64 --ngf 8   # quick smoke run
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -39,8 +44,9 @@ from sketchify.translate.checkpoints import (
     save_translator,
 )
 from sketchify.translate.generators import GeneratorConfig, build_generator
+from sketchify.translate.precisions import cpu_features
 from sketchify.translate.resample import resize_bicubic
-from sketchify.translate.translator import Translator, available_cores, cpu_has_fast_bf16
+from sketchify.translate.translator import Translator, available_cores
 
 
 def parse_args() -> argparse.Namespace:
@@ -64,6 +70,13 @@ def parse_args() -> argparse.Namespace:
         help="images for bf16 where it is emulated (no AMX/AVX512-BF16; default 4)",
     )
     p.add_argument("--matmul-size", type=int, default=4096, help="matmul side (default 4096)")
+    p.add_argument(
+        "--single-thread",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time naive and ours on one thread each on N images (default: skip)",
+    )
     return p.parse_args()
 
 
@@ -136,24 +149,24 @@ def flops_per_image(ckpt: TranslatorCheckpoint) -> float:
     return float(counter.get_total_flops())
 
 
-def naive_loop(ckpt: TranslatorCheckpoint, files: list[Path], out: Path) -> tuple[float, list]:
-    """PhotoSketch test_pretrained.py, image by image; returns (seconds, sketches)."""
+def naive_loop(ckpt: TranslatorCheckpoint, images: list[np.ndarray], threads: int) -> tuple[float, list]:
+    """PhotoSketch test_pretrained.py, image by image on decoded images; (seconds, sketches)."""
     net = ckpt.build()  # upstream structure, real BatchNorm2d
     net.train()  # PhotoSketch never calls .eval(): per-image statistics
     s = ckpt.preprocess.load_size
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    t0 = time.perf_counter()
-    for path in files:
-        rgb = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    torch.set_num_threads(threads)
+
+    def one(rgb: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(resize_bicubic(rgb, s, s)).permute(2, 0, 1).contiguous()
         x = x.float().div(255).sub(0.5).div(0.5)[None]
         with torch.no_grad():
             y = net(x)
         sketch = ((y[0][0].numpy() + 1) / 2.0 * 255.0).astype(np.uint8)
-        sketch = resize_bicubic(sketch, rgb.shape[1], rgb.shape[0])
-        cv2.imwrite(str(out / (path.stem + ".png")), sketch)
-        results.append(sketch)
+        return resize_bicubic(sketch, rgb.shape[1], rgb.shape[0])
+
+    one(images[0])  # warm-up: oneDNN primitive creation
+    t0 = time.perf_counter()
+    results = [one(rgb) for rgb in images]
     return time.perf_counter() - t0, results
 
 
@@ -202,19 +215,21 @@ def main() -> None:
     h, w = (int(v) for v in args.size.lower().split("x"))
     threads = args.threads or available_cores()
     torch.set_num_threads(threads)
-    fast_bf16 = cpu_has_fast_bf16()
+    feats = cpu_features()
+    fast_bf16 = feats.fast_bf16
     print(
         f"torch {torch.__version__}, {threads} threads, CPU capability "
-        f"{torch.backends.cpu.get_cpu_capability()}, AMX/AVX512-BF16: {fast_bf16}"
+        f"{torch.backends.cpu.get_cpu_capability()}, best flag {feats.isa}, "
+        f"AMX/AVX512-BF16: {fast_bf16}; load average {os.getloadavg()[0]:.1f}"
     )
+    print('"naive" = the PhotoSketch loop built from our own generator and resampler')
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         ckpt_path = make_checkpoint(args, work)
         ckpt = load_translator(ckpt_path)
         g = ckpt.generator
-        images = scenes(args.images, h, w)
         files = []
-        for i, img in enumerate(images):
+        for i, img in enumerate(scenes(args.images, h, w)):
             files.append(work / "in" / f"img{i:03d}.jpg")
             files[-1].parent.mkdir(exist_ok=True)
             cv2.imwrite(
@@ -227,11 +242,18 @@ def main() -> None:
         gflop = flops_per_image(ckpt) / 1e9
         tf32 = matmul_tflops(torch.float32, args.matmul_size)
         tbf16 = matmul_tflops(torch.bfloat16, args.matmul_size)
-        print(f"model: {gflop:.1f} GFLOP/image (flop_counter)")
+        print(f"model: {gflop:.1f} GFLOP/image (flop_counter, direct convolution)")
         print(f"matmul {args.matmul_size}^2: fp32 {tf32:.3f} TFLOP/s, bf16 {tbf16:.4f} TFLOP/s")
+        tf32_one = None
+        if args.single_thread:
+            torch.set_num_threads(1)
+            tf32_one = matmul_tflops(torch.float32, args.matmul_size)
+            torch.set_num_threads(threads)
+            print(f"matmul {args.matmul_size}^2 on 1 thread: fp32 {tf32_one:.3f} TFLOP/s")
 
-        t_naive, naive_out = naive_loop(ckpt, files, work / "naive")
-        rows = [("naive (PhotoSketch loop, fp32, batch 1)", n / t_naive, "fp32")]
+        # naive brackets everything else: before and after, averaged
+        t_before, naive_out = naive_loop(ckpt, decoded, threads)
+        rows = []
         outs = {}
         for precision in args.precisions.split(","):
             count = n if precision != "bf16" or fast_bf16 else min(n, args.bf16_images)
@@ -244,33 +266,49 @@ def main() -> None:
                     label += f" ({count} img)"
                 rows.append((label, count / t, precision))
                 outs.setdefault(precision, o)
+        t_proc = None
+        if not args.skip_process:
+            t_proc = whole_process(ckpt_path, files, work / "proc", "auto", args.threads)
+        t_after, _ = naive_loop(ckpt, decoded, threads)
+        t_naive = (t_before + t_after) / 2
+        rows.insert(0, (f"naive (PhotoSketch loop, fp32, batch 1, {threads} thr)", n / t_naive, "fp32"))
+        if args.single_thread:  # one core each: the per-core ratio, robust to other load
+            count = min(n, args.single_thread)
+            t1n, _ = naive_loop(ckpt, decoded[:count], 1)
+            t1o, _ = ours(ckpt, decoded[:count], "fast", args.batch_size, 1, True)
+            rows.append((f"naive, 1 thread ({count} img)", count / t1n, "fp32/1"))
+            rows.append((f"ours fast, 1 thread ({count} img), {t1n / t1o:.2f}x naive 1 thr",
+                         count / t1o, "fp32/1"))  # fmt: skip
+        torch.set_num_threads(threads)
 
-        # model FLOPs (direct convolution) over time: for `fast`, whose Winograd convs do ~4x
-        # fewer multiplies, an effective rate that can exceed what its GEMMs run at
-        print(f"\n{'':44s} {'img/s':>7s} {'vs naive':>9s} {'TFLOP/s':>8s} {'of matmul':>9s}")
+        # model FLOPs (direct convolution) over time: for `fast`, whose Winograd convs do fewer
+        # multiplies, an effective rate that can exceed what its GEMMs run at
+        print(f"naive: {t_before:.2f} s before ours, {t_after:.2f} s after")
+        print(f"\n{'':52s} {'img/s':>7s} {'vs naive':>9s} {'TFLOP/s':>8s} {'of matmul':>9s}")
         naive_rate = n / t_naive
         for label, rate, precision in rows:
             tflops = rate * gflop / 1e3
-            peak = tbf16 if precision == "bf16" else tf32
+            peak = {"bf16": tbf16, "fp32/1": tf32_one}.get(precision, tf32)
             print(
-                f"{label:44s} {rate:7.2f} {rate / naive_rate:8.2f}x {tflops:8.4f} "
+                f"{label:52s} {rate:7.2f} {rate / naive_rate:8.2f}x {tflops:8.4f} "
                 f"{100 * tflops / peak:8.1f}%"
             )
 
-        if not args.skip_process:
+        if t_proc is not None:
             auto = "bf16" if fast_bf16 else "fast"
-            t_proc = whole_process(ckpt_path, files, work / "proc", "auto", args.threads)
             print(
                 f"\n`sketchify translate` whole process ({auto} via auto), {n} images: "
                 f"{t_proc:.2f} s = {n / t_proc:.2f} img/s, {t_naive / t_proc:.2f}x the naive "
-                f"loop ({t_naive:.2f} s in process)"
+                f"loop ({t_naive:.2f} s in process, decoded images, no file I/O); effective "
+                f"{n / t_proc * gflop / 1e3:.4f} TFLOP/s = "
+                f"{100 * n / t_proc * gflop / 1e3 / tf32:.1f}% of the fp32 matmul rate"
             )
             proc_out = [
                 cv2.imread(str(work / "proc" / (f.stem + ".png")), cv2.IMREAD_UNCHANGED)
                 for f in files
             ]
             m, mx = diff(proc_out, naive_out)
-            print(f"process outputs vs naive: mean {m:.3f}, max {mx} gray levels")
+            print(f"process outputs vs naive: mean {m:.4f}, max {mx} gray levels")
 
         print()
         for precision, o in outs.items():
@@ -281,7 +319,8 @@ def main() -> None:
             print(f"ours bf16 vs ours fp32: mean {m:.3f}, max {mx} gray levels")
         if not fast_bf16:
             print(
-                "note: this CPU has no AMX/AVX512-BF16; bf16 runs emulated here and auto picks fast"
+                "note: this CPU has no AMX/AVX512-BF16; bf16 runs emulated here and auto picks "
+                "fast; bf16 on AMX and CUDA was not measured"
             )
 
 

@@ -25,6 +25,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("export", "sketchify.commands.export", "relabelled shards -> a LeRobot v3.0 dataset"),
     ("translate", "sketchify.commands.translate", "images -> line sketches with the translator T"),
     ("finetune-gan", "sketchify.commands.finetune_gan", "fine-tune the translator on image/sketch pairs"),
+    ("distill", "sketchify.commands.distill", "distil the translator into a small fast student"),
     ("sim", "sketchify.commands.sim", "PyBullet tabletop: record demonstrations, sketch pairs"),
     ("train-policy", "sketchify.commands.train_policy", "train an RT-1-style sketch-conditioned policy"),
     ("eval", "sketchify.commands.eval", "evaluate a policy in the PyBullet tabletop"),

@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     train.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out, exactly")
     train.add_argument("--seed", type=int, default=0, help="seed of initialization, sampling and augmentation")
     train.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
-                       help="autocast: bf16, or auto (bf16 on CUDA and on CPUs with AMX/avx512_bf16)")
+                       help="autocast: bf16, or auto (bf16 on CUDA and on CPUs with AMX/avx512_bf16: "
+                            "the decision translate, relabel and train-policy make)")
     train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     train.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
 

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from sketchify.errors import UsageError
-    from sketchify.preview import contact_sheet
+    from sketchify.relabel.preview import contact_sheet
 
     if args.n < 1:
         raise UsageError(f"--n {args.n}: must be at least 1")

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="translator precision (auto: bf16 on AMX/AVX512-BF16 CPUs, else fast; fp32: exact)",
     )
     parser.add_argument(
-        "--batch-size", type=int, default=8, help="goal frames per translator call (default: 8)"
+        "--batch-size", type=int, default=8, help="goal frames per translator call, and episodes per unit of work (default: 8)"
     )
     parser.add_argument(
         "--threads",
@@ -61,12 +61,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="finish an interrupted run in OUT: keep shards whose sha256 matches the manifest",
+        help="finish an interrupted run in OUT: keep shards whose sha256 matches the manifest "
+        "and whose recordings did not change since",
     )
     parser.add_argument(
         "--overwrite",
         action="store_true",
         help="write into an OUT that holds other files (earlier relabel output is replaced)",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="where the work runs: local processes, or a Ray cluster (pip install -e \".[ray]\"); "
+        "the same bytes either way",
+    )
+    parser.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="with --engine ray: the cluster to join (auto, or HOST:PORT); default: start a local Ray",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -79,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.paths) < 2:
         raise UsageError("give at least one input and the output directory (IN... OUT)")
     *inputs, out = args.paths
+    if args.address is not None and args.engine != "ray":
+        raise UsageError("--address is for --engine ray")
     pipeline = load_pipeline(args.pipeline)
     if args.goal_mix:
         try:
@@ -100,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         overwrite=args.overwrite,
         progress=not args.no_progress and sys.stderr.isatty(),
+        engine=args.engine,
+        address=args.address,
     )
     summary = relabel(config)
     print(summary.line())

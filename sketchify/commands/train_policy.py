@@ -19,6 +19,14 @@ log = logging.getLogger("sketchify")
 RT1_ACTION_DIM = 11  # RT-1's layout (arm 7, base 3, mode 1): the dry-run default without shards
 
 
+def _view(text: str) -> tuple[float, float, float]:
+    try:
+        x0, y0, side = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--view {text!r}: expected X0,Y0,SIDE, e.g. 0.2,0.2,0.75") from None
+    return (x0, y0, side)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shards", nargs="+", metavar="DIR", default=[],
                    help="relabel output directories (or shard .tar files)")
@@ -34,6 +42,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chunk", type=int, default=0,
                    help="action chunking: actions predicted per step, ensembled at inference "
                         "(0: the preset's, 1 = RT-1)")
+    p.add_argument("--state", action="store_true",
+                   help="also feed the robot state (the shards' state.npy, e.g. joint positions) "
+                        "to the policy, one token per frame; eval then passes the sim's joint state")
+    p.add_argument("--crop-scale", type=float, default=0.0,
+                   help="side of RT-1's random training crop, relative (0: the preset's, 0.95; 1: no crop, "
+                        "so a fixed camera's pixel positions keep their meaning)")
+    p.add_argument("--view", type=_view, default=(), metavar="X0,Y0,SIDE",
+                   help="the square of the camera image the policy looks at, relative to the image "
+                        "(default: all of it); e.g. a fixed camera's workspace")
     p.add_argument("--cache-mb", type=int, default=1024,
                    help="decoded frames kept in memory per data worker, MB (0: decode every window)")
     p.add_argument("--steps", type=int, default=1000, help="total optimizer steps of the run")
@@ -43,7 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-steps", type=int, default=-1, help="linear warmup steps (-1: 5%% of --steps)")
     p.add_argument("--grad-clip", type=float, default=1.0, help="gradient norm clipping")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
-                   help="autocast: auto = bf16 on CUDA, fp32 on CPU (bf16 depthwise convs are slow there)")
+                   help="autocast: auto = bf16 on CUDA and on CPUs with AMX/AVX512-BF16, else fp32 "
+                        "(the same decision as translate and relabel)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
     p.add_argument("--workers", type=int, default=-1, help="DataLoader workers (-1: 0 on CPU, 4 on CUDA)")
     p.add_argument("--shuffle-buffer", type=int, default=512, help="windows in the shuffle buffer")
@@ -74,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
         warmup_steps=args.warmup_steps, grad_clip=args.grad_clip, precision=args.precision,
         device=args.device, seed=args.seed, checkpoint_every=args.checkpoint_every,
         log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
-        history=args.history, chunk=args.chunk, cache_mb=args.cache_mb,
+        history=args.history, chunk=args.chunk, cache_mb=args.cache_mb, state=args.state,
+        crop_scale=args.crop_scale, view=args.view,
     )
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar

@@ -35,9 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--precision",
         choices=PRECISIONS,
         default="auto",
-        help="fp32: exact, conv for conv as PhotoSketch; fast: fp32 with Winograd 3x3 convs "
-        "(~2x on CPU, within a gray level of fp32); auto: bf16 on CUDA and on CPUs with "
-        "AMX/AVX512-BF16, else fast (default auto)",
+        help="fp32: exact, conv for conv as PhotoSketch; fast: fp32 with Winograd F(8x8,3x3) "
+        "convs (within a gray level of fp32); auto: bf16 on CUDA and on CPUs with "
+        "AMX/AVX512-BF16, else fast -- the decision relabel, finetune-gan and train-policy make "
+        "(default auto)",
     )
     parser.add_argument(
         "--resize",
@@ -144,6 +145,8 @@ def _write_png(path: Path, gray) -> None:
 
 
 def _translate(args: argparse.Namespace) -> int:
+    from concurrent.futures import ThreadPoolExecutor
+
     from tqdm import tqdm
 
     from sketchify.translate.translator import Translator
@@ -161,34 +164,70 @@ def _translate(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     for item, reason in failed:
         _report(item, reason)
-    seen: dict[str, Path] = {}
+    batches = _batches(files, args.batch_size)
     written = 0
     bar = tqdm(total=len(files), desc="translate", unit="img", file=sys.stderr, disable=None)
-    for start in range(0, len(files), args.batch_size):
-        batch, images = [], []
-        for path in files[start : start + args.batch_size]:
-            name = path.stem + ".png"
-            try:
-                if name in seen:
-                    raise ValueError(f"output {name} already written for {seen[name]}")
-                images.append(_read_rgb(path))
-            except Exception as err:  # any decode failure: one line for this input, go on
-                failed.append((str(path), str(err)))
-                _report(path, str(err))
-                bar.update(1)
-                continue
-            seen[name] = path
-            batch.append(path)
-        for path, sketch in zip(batch, translator.translate(images), strict=True):
-            _write_png(out_dir / (path.stem + ".png"), sketch)
-            written += 1
-            bar.update(1)
+    # decoding the next batch and encoding the last one overlap the network's forward (cv2
+    # releases the GIL), so no core idles while the main thread reads or writes files
+    with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
+        pending = io.submit(_read_batch, batches[0]) if batches else None
+        writing = None
+        for k in range(len(batches)):
+            paths, images, errors = pending.result()
+            pending = io.submit(_read_batch, batches[k + 1]) if k + 1 < len(batches) else None
+            for path, reason in errors:
+                failed.append((str(path), reason))
+                _report(path, reason)
+            bar.update(len(errors))
+            sketches = translator.translate(images)
+            if writing is not None:
+                bar.update(writing.result())
+            writing = io.submit(_write_batch, out_dir, paths, sketches)
+            written += len(paths)
+        if writing is not None:
+            bar.update(writing.result())
     bar.close()
     print(
         f"{out_dir}: {written} sketches ({translator.precision}, translator "
         f"{translator.sha256[:12]})" + (f"; {len(failed)} inputs failed" if failed else "")
     )
     return 3 if failed else 0
+
+
+def _batches(files: list[Path], size: int) -> list[list[tuple[Path, str | None]]]:
+    """Inputs in batches, each with the reason it cannot be written (its output name is taken
+    by an earlier input) or None; decided up front, so background reading keeps the order."""
+    seen: dict[str, Path] = {}
+    items: list[tuple[Path, str | None]] = []
+    for path in files:
+        name = path.stem + ".png"
+        if name in seen:
+            items.append((path, f"output {name} already written for {seen[name]}"))
+        else:
+            seen[name] = path
+            items.append((path, None))
+    return [items[k : k + size] for k in range(0, len(items), size)]
+
+
+def _read_batch(items: list[tuple[Path, str | None]]):
+    """(paths read, their RGB images, [(path, reason)] for the ones that failed)."""
+    paths, images, errors = [], [], []
+    for path, taken in items:
+        try:
+            if taken is not None:
+                raise ValueError(taken)
+            images.append(_read_rgb(path))
+        except Exception as err:  # any decode failure: one line for this input, go on
+            errors.append((path, str(err)))
+            continue
+        paths.append(path)
+    return paths, images, errors
+
+
+def _write_batch(out_dir: Path, paths: list[Path], sketches) -> int:
+    for path, sketch in zip(paths, sketches, strict=True):
+        _write_png(out_dir / (path.stem + ".png"), sketch)
+    return len(paths)
 
 
 def _report(path: object, reason: str) -> None:

@@ -16,7 +16,9 @@ then its camera's frames, decoded with PyAV from a seek to the episode's segment
 follow each other in one file are decoded on without seeking again). Each row is matched to the
 frame nearest ``from_timestamp + timestamp``, within half a frame; a row without a frame means the
 video is shorter than the episode. Frames are JPEG-encoded once, with ``output.jpeg_quality``
-(OpenCV, fixed parameters: the same video gives the same bytes).
+(libjpeg-turbo, fixed parameters: the same video gives the same bytes), from the video's own
+YUV planes when JPEG's colour model fits them. Decoding, encoding and the caller's work on the
+episodes it was given run on three threads.
 
 Stamps are int nanoseconds: the ``sketchify.stamp_ns`` column when the dataset has one (written by
 ``sketchify export lerobot``: the original stamps), else ``timestamp`` rounded to the microsecond
@@ -28,11 +30,13 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import string
-from collections.abc import Iterator
+import weakref
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -41,6 +45,8 @@ from sketchify.episodes.model import Episode, Frame, safe_id
 from sketchify.pipeline import Pipeline
 
 log = logging.getLogger("sketchify.episodes")
+T = TypeVar("T")
+R = TypeVar("R")
 
 INFO = Path("meta") / "info.json"
 VERSIONS = ("v2.0", "v2.1", "v3.0")
@@ -438,9 +444,20 @@ def _int_column(rows: Any, name: str) -> np.ndarray:
 # -- video frames -------------------------------------------------------------------------------
 
 
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 class VideoFrames:
     """Decoded frames of one video file, read forward; seeks only when an episode starts
     somewhere the decoder has not reached (or has passed)."""
+
+    # FFmpeg's frame threads decode faster only with cores to spare: on fewer than 4 the JPEG
+    # thread needs the other core, and frame threading only adds work (PyAV's default: slices).
+    THREAD_TYPE: str | None = "AUTO" if _usable_cores() >= 4 else None
 
     def __init__(self, path: Path) -> None:
         import av
@@ -451,7 +468,8 @@ class VideoFrames:
             self.stream = self.container.streams.video[0]
         except (av.FFmpegError, IndexError, OSError) as err:
             raise EpisodeFailure(path, f"cannot open video: {_one_line(err)}") from None
-        self.stream.thread_type = "AUTO"
+        if self.THREAD_TYPE is not None:
+            self.stream.thread_type = self.THREAD_TYPE
         # LeRobot's timestamps count from the video's first frame; a muxer that starts the
         # stream later (B-frame delay without an edit list) shifts every frame by start_time.
         start = self.stream.start_time
@@ -532,12 +550,70 @@ def match_frames(
     return [frames[int(i)][1] for i in pos]
 
 
-class JpegEncoder:
-    """Decoded frames -> JPEG bytes with fixed OpenCV parameters (same pixels, same bytes).
+# Planar 8-bit YCbCr formats -> whether their samples are full range (the ``yuvj`` ones).
+_PLANAR_YUV = {
+    "yuv420p": False, "yuv422p": False, "yuv444p": False,
+    "yuvj420p": True, "yuvj422p": True, "yuvj444p": True,
+}  # fmt: skip
+# AVColorSpace values JPEG's (JFIF) BT.601 matrix fits: BT470BG, SMPTE170M, and unspecified,
+# which swscale (PyAV's to_ndarray) also converts as BT.601.
+_BT601 = (5, 6, 2)
+_RANGE_FULL = 2  # AVCOL_RANGE_JPEG
+# Limited range (luma 16..235, chroma 16..240) -> JFIF's full range, as swscale expands it.
+_LUMA_FULL = np.clip(np.round((np.arange(256) - 16) * 255 / 219), 0, 255).astype(np.uint8)
+_CHROMA_FULL = np.clip(np.round((np.arange(256) - 128) * 255 / 224 + 128), 0, 255).astype(np.uint8)
 
-    Conversion to BGR and encoding run on one helper thread (PyAV and OpenCV release the GIL),
-    overlapping the decoding of the next frames; at most ``AHEAD`` frames wait, so the decoder
-    never runs far ahead holding decoded frames.
+
+def jfif_planes(frame: Any, crop: tuple[int, int] | None) -> list[np.ndarray] | None:
+    """A decoded frame's Y, Cb, Cr planes as JFIF stores them (full range, BT.601), or None when
+    its pixel format or colour matrix needs a conversion through RGB.
+
+    JPEG holds YCbCr 4:2:0 itself, so encoding the video's own planes skips two colour
+    conversions (YUV -> RGB, then RGB -> YCbCr inside the encoder) and the chroma resampling.
+    """
+    import cv2
+
+    full = _PLANAR_YUV.get(frame.format.name)
+    space = getattr(frame, "colorspace", None)  # an older PyAV without colour tags: through RGB
+    if full is None or space is None or int(space) not in _BT601:
+        return None
+    full = full or int(frame.color_range) == _RANGE_FULL
+    h, w = crop if crop is not None else (frame.height, frame.width)
+    chroma = frame.planes[1]
+    sy = 1 if chroma.height == frame.height else 2  # chroma subsampling of this format
+    sx = 1 if chroma.width == frame.width else 2
+    out = []
+    for i, plane in enumerate(frame.planes[:3]):
+        rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+        view = rows[:h, :w] if i == 0 else rows[: -(-h // sy), : -(-w // sx)]  # (H/s, W/s)
+        out.append(view if full else cv2.LUT(view, _LUMA_FULL if i == 0 else _CHROMA_FULL))
+    out[0] = _whole_chroma_blocks(out[0], sy, sx)
+    return out
+
+
+def _whole_chroma_blocks(luma: np.ndarray, sy: int, sx: int) -> np.ndarray:
+    """``luma`` as a view into rows and columns padded to whole chroma samples (edges repeated).
+
+    libjpeg-turbo reads the luma plane to the next multiple of the chroma subsampling: given an
+    odd-sized plane it reads a row past its end (other bytes every run) or a column of the row
+    padding, and the JPEG bytes change with them.
+    """
+    h, w = luma.shape
+    ph, pw = -(-h // sy) * sy, -(-w // sx) * sx
+    if (ph, pw) == (h, w):
+        return luma
+    return np.pad(luma, ((0, ph - h), (0, pw - w)), mode="edge")[:h, :w]
+
+
+class JpegEncoder:
+    """Decoded frames -> JPEG bytes, deterministically (same pixels, same bytes).
+
+    libjpeg-turbo (simplejpeg) with fixed parameters: 4:2:0 (4:2:2 / 4:4:4 for such video), the
+    accurate integer DCT, the given quality. Frames in a BT.601 planar YUV format (what video
+    encoders write unless told otherwise) are encoded from their own planes; others (BT.709-tagged, 10-bit, RGB ...) go
+    through PyAV's conversion to RGB first. Encoding runs on one helper thread (PyAV and
+    libjpeg-turbo release the GIL), overlapping the decoding of the next frames; at most
+    ``AHEAD`` frames wait, so the decoder never runs far ahead holding decoded frames.
     """
 
     AHEAD = 8
@@ -546,6 +622,11 @@ class JpegEncoder:
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
 
+        try:
+            import simplejpeg
+        except ImportError as err:
+            raise RecordingError("simplejpeg", f"cannot JPEG-encode video frames: {err}") from None
+        self._simplejpeg = simplejpeg
         self.quality = int(quality)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sketchify-jpeg")
         self._waiting: deque[Any] = deque()
@@ -553,20 +634,22 @@ class JpegEncoder:
     def submit(self, frame: Any, crop: tuple[int, int] | None) -> Any:
         while len(self._waiting) >= self.AHEAD:
             self._waiting.popleft().result()
-        job = self._pool.submit(self._encode, frame, crop)
+        job = self._pool.submit(self.encode, frame, crop)
         self._waiting.append(job)
         return job
 
-    def _encode(self, frame: Any, crop: tuple[int, int] | None) -> bytes:
-        import cv2
-
-        bgr = frame.to_ndarray(format="bgr24")
-        if crop is not None:  # our exporter pads smaller frames onto the dataset's canvas
-            bgr = np.ascontiguousarray(bgr[: crop[0], : crop[1]])
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
-        if not ok:  # pragma: no cover - OpenCV fails only on empty images
-            raise RecordingError("video", f"cannot JPEG-encode a {bgr.shape} frame")
-        return buf.tobytes()
+    def encode(self, frame: Any, crop: tuple[int, int] | None) -> bytes:
+        """``crop``: (height, width) of the top-left part to keep (our exporter pads smaller
+        frames onto the dataset's canvas)."""
+        planes = jfif_planes(frame, crop)
+        if planes is not None:
+            return self._simplejpeg.encode_jpeg_yuv_planes(*planes, quality=self.quality)
+        rgb = frame.to_ndarray(format="rgb24")
+        if crop is not None:
+            rgb = rgb[: crop[0], : crop[1]]
+        return self._simplejpeg.encode_jpeg(
+            np.ascontiguousarray(rgb), self.quality, colorspace="RGB", colorsubsampling="420"
+        )
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -575,8 +658,70 @@ class JpegEncoder:
 # -- episodes -----------------------------------------------------------------------------------
 
 
+def _jpeg_bytes(item: Episode | EpisodeFailure) -> int:
+    return sum(len(f.data) for f in item.frames) if isinstance(item, Episode) else 0
+
+
+def read_ahead(
+    produce: Callable[[T], R], items: Sequence[T], depth: int, budget: int, size: Callable[[R], int]
+) -> Iterator[R]:
+    """``produce(item)`` for each item, in order, computed on one helper thread at most ``depth``
+    results and ``budget`` bytes (as ``size`` counts them) ahead of the consumer.
+
+    An exception of ``produce`` is raised to the consumer in place of its result. Closing the
+    generator early stops the helper after the item it is on, before this returns.
+    """
+    import queue
+    import threading
+
+    results: queue.Queue[tuple[bool, Any, int] | None] = queue.Queue()
+    room = threading.Condition()
+    state = {"ahead": 0, "bytes": 0, "stop": False}
+
+    def work() -> None:
+        for item in items:
+            with room:
+                while not state["stop"] and (state["ahead"] >= depth or state["bytes"] >= budget):
+                    room.wait()
+                if state["stop"]:
+                    return
+            try:
+                result = produce(item)
+            except BaseException as err:  # handed to the consumer, who raises it
+                results.put((False, err, 0))
+                return
+            n = size(result)
+            with room:
+                state["ahead"] += 1
+                state["bytes"] += n
+            results.put((True, result, n))
+        results.put(None)
+
+    helper = threading.Thread(target=work, name="sketchify-read-ahead", daemon=True)
+    helper.start()
+    try:
+        while (got := results.get()) is not None:
+            ok, value, n = got
+            if not ok:
+                raise value
+            with room:
+                state["ahead"] -= 1
+                state["bytes"] -= n
+                room.notify()
+            yield value
+    finally:
+        with room:
+            state["stop"] = True
+            room.notify()
+        helper.join()
+
+
 class DatasetReader:
     """Reads a dataset's episodes in index order, keeping the current video file open."""
+
+    # Episodes read ahead of the caller: relabel's batch of goals (8), within a memory bound.
+    AHEAD_EPISODES = 8
+    AHEAD_BYTES = 256 << 20
 
     def __init__(self, root: Path, pipeline: Pipeline) -> None:
         self.ds = LeRobotDataset(root)
@@ -594,6 +739,7 @@ class DatasetReader:
         self.tables = _Tables([c for c in cols if c])
         self._video: VideoFrames | None = None
         self._jpeg = JpegEncoder(pipeline.output.jpeg_quality)
+        self._reads: weakref.WeakSet[Iterator[Any]] = weakref.WeakSet()
         self.base_id = safe_id(root.resolve().name)
 
     def close_video(self) -> None:
@@ -602,6 +748,8 @@ class DatasetReader:
             self._video = None
 
     def close(self) -> None:
+        for episodes in list(self._reads):  # their helpers use the video and the encoder
+            episodes.close()
         self.close_video()
         self._jpeg.close()
 
@@ -615,15 +763,23 @@ class DatasetReader:
         return self.read(None)
 
     def read(self, select: tuple[int, int] | None) -> Iterator[Episode | EpisodeFailure]:
-        """The episodes (a [start, stop) slice of the metadata's), a failure for each bad one."""
+        """The episodes (a [start, stop) slice of the metadata's), a failure for each bad one.
+
+        They are read on a helper thread, a few episodes ahead of the caller, so that decoding
+        goes on while the caller works on what it was given (relabel writes its shard).
+        """
         chosen = self.ds.episodes if select is None else self.ds.episodes[select[0] : select[1]]
-        for ep in chosen:
-            try:
-                yield self.episode(ep)
-            except EpisodeFailure as err:  # reported against the dataset, naming the file
-                where = Path(err.path)
-                rel = where.relative_to(self.ds.root) if where.is_relative_to(self.ds.root) else where
-                yield EpisodeFailure(self.ds.root, f"{rel}: {err.reason}", episode=self.episode_id(ep))
+        episodes = read_ahead(self._read_one, chosen, self.AHEAD_EPISODES, self.AHEAD_BYTES, _jpeg_bytes)
+        self._reads.add(episodes)
+        yield from episodes
+
+    def _read_one(self, ep: EpisodeEntry) -> Episode | EpisodeFailure:
+        try:
+            return self.episode(ep)
+        except EpisodeFailure as err:  # reported against the dataset, naming the file
+            where = Path(err.path)
+            rel = where.relative_to(self.ds.root) if where.is_relative_to(self.ds.root) else where
+            return EpisodeFailure(self.ds.root, f"{rel}: {err.reason}", episode=self.episode_id(ep))
 
     def episode_id(self, ep: EpisodeEntry) -> str:
         key = ep.extra.get(KEY_COLUMN)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from sketchify.episodes import align as al
-from sketchify.episodes.errors import ImageDecodeError, RecordingError
+from sketchify.episodes.errors import EpisodeError, ImageDecodeError, RecordingError
 from sketchify.episodes.formats import detect_format, find_recordings
 from sketchify.episodes.images import raw_to_rgb
 from sketchify.episodes.lerobot import (
@@ -185,7 +185,69 @@ class Stream:
         return np.asarray(self.stamp_ns if mode == "header" else self.log_ns, np.int64)
 
 
-def _image_handler(path: Path, stream: Stream, msgtype: str, max_pixels: int, first_only: bool):
+class ImageSpill:
+    """Compressed frames parked in an anonymous temporary file while a recording is read, so
+    memory does not follow the recording's length: ``SpilledFrame.data`` reads one frame back."""
+
+    def __init__(self) -> None:
+        import tempfile
+
+        # unlinked already; closed with the last frame that refers to it
+        self._file = tempfile.TemporaryFile(prefix="sketchify-frames-")  # noqa: SIM115
+        self._size = 0
+
+    def put(self, data: bytes) -> tuple[int, int]:
+        offset = self._size
+        self._file.write(data)
+        self._size += len(data)
+        return offset, len(data)
+
+    def get(self, offset: int, length: int) -> bytes:
+        import os
+
+        self._file.flush()
+        data = os.pread(self._file.fileno(), length, offset)
+        if len(data) != length:
+            raise EpisodeError(f"frame spill file cut short at byte {offset + len(data)}")
+        return data
+
+
+@dataclass(frozen=True, eq=False)
+class SpilledFrame:
+    """A compressed frame whose bytes wait in an ``ImageSpill``: a Frame in every way a reader
+    of ``format``, ``data``, ``pixels``, ``is_compressed`` and ``rgb()`` can tell."""
+
+    format: str  # "jpeg" | "png"
+    spill: ImageSpill
+    offset: int
+    length: int
+    pixels: None = None
+    is_compressed: bool = True
+
+    @property
+    def data(self) -> bytes:
+        return self.spill.get(self.offset, self.length)
+
+    def rgb(self, max_pixels: int | None = None) -> np.ndarray:
+        from sketchify.episodes.images import decode_compressed
+
+        return decode_compressed(self.data, max_pixels=max_pixels)
+
+
+@dataclass(frozen=True)
+class _Spilled:
+    """A stream item standing for a CompressedImageMsg whose bytes are in the spill."""
+
+    format: str
+    width: int
+    height: int
+    offset: int
+    length: int
+
+
+def _image_handler(
+    path: Path, stream: Stream, msgtype: str, max_pixels: int, first_only: bool, spill: ImageSpill | None = None
+):
     def handle(log_ns: int, msg: Any) -> bool:
         try:
             img = image_of(msg, msgtype, max_pixels)
@@ -197,6 +259,8 @@ def _image_handler(path: Path, stream: Stream, msgtype: str, max_pixels: int, fi
         stamp = header_stamp(msg)
         stream.log_ns.append(log_ns)
         stream.stamp_ns.append(log_ns if stamp is None else stamp)
+        if spill is not None and isinstance(img, CompressedImageMsg):
+            img = _Spilled(img.format, img.width, img.height, *spill.put(img.data))
         stream.items.append(img)
         return first_only
 
@@ -270,15 +334,18 @@ class Streams:
     other_images: dict[str, Stream] = field(default_factory=dict)
 
 
-def collect(src: Any, sel: Selection, pipeline: Pipeline, all_images: bool = False) -> Streams:
-    """Read the selected topics in one pass over the file."""
+def collect(
+    src: Any, sel: Selection, pipeline: Pipeline, all_images: bool = False, spill: ImageSpill | None = None
+) -> Streams:
+    """Read the selected topics in one pass over the file (compressed frames into ``spill``
+    when one is given)."""
     topics, path = src.topics, src.path
     max_px = pipeline.source.max_pixels
     out = Streams()
     handlers: dict[str, Any] = {}
     if sel.image is not None:
         out.image = Stream(sel.image)
-        handlers[sel.image] = _image_handler(path, out.image, topics[sel.image].type, max_px, False)
+        handlers[sel.image] = _image_handler(path, out.image, topics[sel.image].type, max_px, False, spill)
     if all_images:
         for t, info in topics.items():
             if info.type in IMAGE_TYPES and t != sel.image:
@@ -478,7 +545,7 @@ def _meta(path: Path, fmt: str, streams: Streams, pipeline: Pipeline, plan: Epis
         "recording": str(path),
         "format": fmt,
         "image_topic": image.topic,
-        "image_encoding": first.format if isinstance(first, CompressedImageMsg) else first.encoding,
+        "image_encoding": first.format if isinstance(first, CompressedImageMsg | _Spilled) else first.encoding,
         "width": int(first.width),
         "height": int(first.height),
         "time": pipeline.source.time,
@@ -518,10 +585,16 @@ def _language(path: Path, stream: Stream | None, mode: str, strict: bool) -> tup
 # -- building episodes --------------------------------------------------------------------------
 
 
-def build_episode(path: Path, plan: EpisodePlan, image: Stream, max_pixels: int) -> Episode:
-    frames = []
+def build_episode(
+    path: Path, plan: EpisodePlan, image: Stream, max_pixels: int, spill: ImageSpill | None = None
+) -> Episode:
+    frames: list[Any] = []
     for i in plan.frame_index:
         img = image.items[int(i)]
+        if isinstance(img, _Spilled):
+            assert spill is not None
+            frames.append(SpilledFrame(img.format, spill, img.offset, img.length))
+            continue
         if isinstance(img, CompressedImageMsg):
             frames.append(Frame(format=img.format, data=img.data))
             continue
@@ -545,7 +618,7 @@ def build_episode(path: Path, plan: EpisodePlan, image: Stream, max_pixels: int)
     )
 
 
-def _read(path: Path, pipeline: Pipeline) -> tuple[list[Episode], list[RecordingError]]:
+def _read(path: Path, pipeline: Pipeline, spill: bool = False) -> tuple[list[Episode], list[RecordingError]]:
     fmt = detect_format(path)
     if fmt == "lerobot":  # a dataset root: many episodes, each read from its own rows and video
         return read_dataset(path, pipeline)
@@ -555,10 +628,12 @@ def _read(path: Path, pipeline: Pipeline) -> tuple[list[Episode], list[Recording
             raise sel.image_error
         if sel.action_error is not None:
             raise sel.action_error
-        streams = collect(src, sel, pipeline)
+        parked = ImageSpill() if spill else None
+        streams = collect(src, sel, pipeline, spill=parked)
     plans, failures = plan_episodes(path, fmt, sel, streams, pipeline)
     assert streams.image is not None
-    episodes = [build_episode(path, p, streams.image, pipeline.source.max_pixels) for p in plans]
+    max_px = pipeline.source.max_pixels
+    episodes = [build_episode(path, p, streams.image, max_px, parked) for p in plans]
     return episodes, failures
 
 
@@ -577,9 +652,17 @@ def read_recording(path: str | Path, pipeline: Pipeline | None = None) -> list[E
 
 
 def open_episodes(
-    paths: Iterable[str | Path], pipeline: Pipeline | None = None, on_error: ErrorCallback | None = None
+    paths: Iterable[str | Path],
+    pipeline: Pipeline | None = None,
+    on_error: ErrorCallback | None = None,
+    *,
+    spill_frames: bool = False,
 ) -> Iterator[Episode]:
     """Every episode of every recording under ``paths``, one recording in memory at a time.
+
+    With ``spill_frames`` the compressed frames wait in a temporary file instead of memory
+    (their ``data`` is read back when asked for), so a long recording does not grow the
+    process: what ``sketchify relabel`` uses.
 
     A recording that fails calls ``on_error(path, err)`` and the rest are still read (without
     ``on_error`` the error is raised). So does each too-short episode of a split recording
@@ -599,7 +682,7 @@ def open_episodes(
             yield from stream_dataset(path, pipeline, on_error)
             continue
         try:
-            episodes, failures = _read(path, pipeline)
+            episodes, failures = _read(path, pipeline, spill_frames)
             if not episodes:
                 raise failures[0] if failures else RecordingError(path, "no episodes")
         except RecordingError as err:
@@ -633,6 +716,36 @@ def stream_dataset(
         if on_error is None:
             raise
         on_error(path, err)
+
+
+# -- planning from indexes ----------------------------------------------------------------------
+
+
+def index_episode_count(path: Path, pipeline: Pipeline) -> int:
+    """The episodes a recording will give, from its index or metadata only: no message payload
+    is read (a LeRobot dataset: its episode metadata). Exact with ``episodes.split = "file"``
+    and for LeRobot; an estimate for a split recording (gaps between the image topic's log
+    times, or the marker count; 1 where the index holds no times), good enough to cut work.
+    Raises RecordingError for a recording that cannot be opened."""
+    if (path / "meta" / "info.json").is_file():
+        from sketchify.episodes.lerobot import LeRobotDataset
+
+        return len(LeRobotDataset(path).episodes)
+    split = pipeline.episodes.split
+    if split == "file":
+        return 1
+    with open_source(path, detect_format(path)) as src:
+        sel = select_topics(path, src.topics, pipeline)
+        if sel.image is None or sel.action is None:
+            return 0  # the worker reports why
+        frames = src.index_times(sel.image)
+        if not frames:  # no times in the index (ROS 2, or an MCAP without message indexes)
+            return 1
+        frame_ns = np.sort(np.asarray(frames, np.int64))
+        if split == "gap":
+            return len(al.segments(frame_ns, "gap", round(pipeline.episodes.gap_s * 1e9)))
+        marks = src.index_times(sel.marker) if sel.marker is not None else []
+        return len(al.segments(frame_ns, "topic", 0, np.asarray(marks or [], np.int64)))
 
 
 # -- inspect ------------------------------------------------------------------------------------

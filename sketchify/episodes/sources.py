@@ -187,6 +187,14 @@ class RosbagsSource(_Source):
         self.start_ns = None if empty else start
         self.end_ns = None if empty else max(start, end - 1)  # rosbags' end_time is one past the last
 
+    def index_times(self, topic: str) -> list[int] | None:
+        """Log times of ``topic``'s messages from the bag's index (ROS 1: its index records;
+        no payload is read), or None where the index holds no times (ROS 2)."""
+        if not self._ros1:
+            return None
+        indexes = getattr(self._reader, "indexes", {})
+        return [int(e.time) for c in self._conns if c.topic == topic for e in indexes.get(c.id, ())]
+
     def _deserializer(self, conn: Any) -> Callable[[bytes], Any]:
         store = self._embedded if conn.msgtype in self._embedded.types else _default_store(self._ros1)
         if conn.msgtype not in store.types:
@@ -379,7 +387,7 @@ class McapSource(_Source):
         summary = self._reader.get_summary()
         if summary is not None:
             self._check_summary_crc()
-        self._sequential: dict[int, list[tuple[int, bytes]]] | None = None
+        self._sequential: dict[int, list[int]] | None = None  # unindexed: log times per channel
         if summary is None or not summary.chunk_indexes:
             summary = self._scan()
         self._summary = summary
@@ -412,36 +420,35 @@ class McapSource(_Source):
             raise RecordingError(self.path, "corrupt MCAP: summary section CRC mismatch")
 
     def _scan(self) -> Any:
-        """Read a complete but unindexed file front to back, keeping every message's bytes."""
+        """Index a complete but unindexed file with one streaming pass (schemas, channels,
+        counts and log times; message bytes are dropped as they go, so memory does not follow
+        the file's size). ``_messages`` streams the file again when it is read."""
         from mcap.reader import NonSeekingReader
+        from mcap.records import Statistics
         from mcap.summary import Summary
 
         self._file.seek(0)
         reader = NonSeekingReader(self._file, validate_crcs=True, record_size_limit=self._size)
         summary = Summary()
-        per_channel: dict[int, list[tuple[int, bytes]]] = {}
-        start, end = None, None
+        times: dict[int, list[int]] = {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             if schema is not None:
                 summary.schemas[schema.id] = schema
             summary.channels[channel.id] = channel
-            per_channel.setdefault(channel.id, []).append((message.log_time, message.data))
-            start = message.log_time if start is None else min(start, message.log_time)
-            end = message.log_time if end is None else max(end, message.log_time)
-        from mcap.records import Statistics
-
+            times.setdefault(channel.id, []).append(int(message.log_time))
+        every = [t for v in times.values() for t in v]
         summary.statistics = Statistics(
-            message_count=sum(len(v) for v in per_channel.values()),
+            message_count=len(every),
             schema_count=len(summary.schemas),
             channel_count=len(summary.channels),
             attachment_count=0,
             metadata_count=0,
             chunk_count=0,
-            message_start_time=start or 0,
-            message_end_time=end or 0,
-            channel_message_counts={k: len(v) for k, v in per_channel.items()},
+            message_start_time=min(every, default=0),
+            message_end_time=max(every, default=0),
+            channel_message_counts={k: len(v) for k, v in times.items()},
         )
-        self._sequential = per_channel
+        self._sequential = times
         return summary
 
     def _topics(self, counts: Mapping[int, int] | None) -> dict[str, TopicInfo]:
@@ -477,9 +484,7 @@ class McapSource(_Source):
         """(channel id, log time, buffer, start, end) of every message, in file order; the
         message's bytes are ``buffer[start:end]``, sliced only for the topics that are decoded."""
         if self._sequential is not None:
-            for cid, items in self._sequential.items():
-                for log_ns, data in items:
-                    yield cid, log_ns, data, 0, len(data)
+            yield from self._stream_messages()
             return
         for index in sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             data = self._chunk_records(index)
@@ -492,6 +497,43 @@ class McapSource(_Source):
                 if op == 0x05:  # Message: channel u16, sequence u32, log_time u64, publish_time u64
                     cid, _seq, log_ns = _MESSAGE.unpack_from(data, body)
                     yield cid, log_ns, data, body + 22, pos
+
+    def _stream_messages(self) -> Any:
+        """An unindexed file's messages, read front to back again (one message in memory)."""
+        from mcap.reader import NonSeekingReader
+
+        self._file.seek(0)
+        reader = NonSeekingReader(self._file, validate_crcs=True, record_size_limit=self._size)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            data = message.data
+            yield channel.id, int(message.log_time), data, 0, len(data)
+
+    def index_times(self, topic: str) -> list[int] | None:
+        """Log times of ``topic``'s messages from the file's message indexes (no chunk is
+        decompressed, no payload read); from the scan of an unindexed file."""
+        cids = [cid for cid, ch in self._channels.items() if ch.topic == topic]
+        if self._sequential is not None:
+            return [t for cid in cids for t in self._sequential.get(cid, ())]
+        out: list[int] = []
+        for index in self._summary.chunk_indexes:
+            for cid in cids:
+                offset = index.message_index_offsets.get(cid)
+                if offset is not None:
+                    out.extend(self._message_index_times(offset))
+        return out
+
+    def _message_index_times(self, offset: int) -> list[int]:
+        """The log times of one MessageIndex record (op 0x07: channel u16, then a u32-prefixed
+        array of (log_time u64, offset u64))."""
+        self._file.seek(offset)
+        head = self._file.read(9 + 2 + 4)
+        if len(head) != 15 or head[0] != 0x07:
+            raise RecordingError(self.path, f"corrupt MCAP: no message index at byte {offset}")
+        (length,) = struct.unpack_from("<I", head, 11)
+        body = self._file.read(length)
+        if len(body) != length or length % 16:
+            raise RecordingError(self.path, f"corrupt MCAP: short message index at byte {offset}")
+        return [t for t, _ in struct.iter_unpack("<QQ", body)]
 
     def _chunk_records(self, index: Any) -> bytes:
         """The decompressed, CRC-checked records of one chunk (the mcap reader parses every

@@ -90,12 +90,17 @@ class CheckpointAgent:
 
     def __init__(self, policy: Any) -> None:
         self.policy = policy
+        self.world: Any = None
 
     def reset(self, goal: np.ndarray | str, scenario: Any, world: Any) -> None:
         self.policy.reset(goal)
+        self.world = world
 
     def act(self, observation: np.ndarray | None) -> np.ndarray:
-        return self.policy.act(observation)
+        if not self.policy.cfg.state_dim:
+            return self.policy.act(observation)
+        # The state as ``sim record`` writes it (/joint_states positions, JOINT_NAMES order).
+        return self.policy.act(observation, np.asarray(self.world.joint_state()[0], np.float32))
 
 
 AGENTS: dict[str, Callable[[np.random.Generator], Agent]] = {

@@ -70,10 +70,16 @@ def goal_style(sample: Any, modality: str) -> str:
     return str((sample.meta.get("goal") or {}).get("kind") or "sketch")
 
 
-def _rollout(policy: Any, goal: np.ndarray | str, frames: list[np.ndarray]) -> np.ndarray:
-    """Teacher-forced actions (T, A): the recorded frames in order, one ``act`` each."""
+def _rollout(policy: Any, goal: np.ndarray | str, frames: list[np.ndarray],
+             states: np.ndarray | None = None) -> np.ndarray:
+    """Teacher-forced actions (T, A): the recorded frames (and states, for a policy that takes
+    them) in order, one ``act`` each."""
     policy.reset(goal)
-    return np.stack([np.asarray(policy.act(f), np.float64) for f in frames])
+    if not policy.cfg.state_dim:
+        return np.stack([np.asarray(policy.act(f), np.float64) for f in frames])
+    if states is None:
+        raise EvalError("the policy takes the robot state, and the shard has no state.npy")
+    return np.stack([np.asarray(policy.act(f, s), np.float64) for f, s in zip(frames, states, strict=True)])
 
 
 def derangement(n: int, seed: int) -> list[int] | None:
@@ -164,9 +170,9 @@ def _episode_rows(policy: Any, episodes: list[_Episode], seed: int, progress: An
         if ep.error is None:
             try:  # a frame that does not decode, or a policy that raises: the others go on
                 frames = ep.frames()
-                pred = _rollout(policy, ep.goal, frames)
+                pred = _rollout(policy, ep.goal, frames, ep.sample.state)
                 j = None if other is None else other[ok.index(ep)]
-                swap = None if j is None else _rollout(policy, ok[j].goal, frames)
+                swap = None if j is None else _rollout(policy, ok[j].goal, frames, ep.sample.state)
                 row["goal_swap_with"] = None if j is None else ok[j].key
                 row |= _scores(policy, ep, pred, swap, std)
             except Exception as err:

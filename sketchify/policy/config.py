@@ -33,6 +33,9 @@ class PolicyConfig:
     goal: str = "sketch"  # "sketch" (RT-Sketch) | "image" (RT-Goal-Image) | "language" (RT-1)
     image_size: int = 300  # frames and goal are resized (after the crop) to this square size
     crop_scale: float = 0.95  # side of RT-1's crop: random at training, centred at inference
+    # The square of the camera image the policy looks at, (x0, y0, side) relative to the image;
+    # RT-1's crop is taken within it. A fixed camera's workspace, so pixels go to the objects.
+    view: tuple[float, float, float] = (0.0, 0.0, 1.0)
     width_mult: float = 1.2  # EfficientNet width multiplier (B3)
     depth_mult: float = 1.4  # EfficientNet depth multiplier (B3)
     history: int = 6  # D, frames per window
@@ -50,6 +53,11 @@ class PolicyConfig:
     # CoordConv (Liu et al. 2018): two channels of pixel x, y in [-1, 1] beside the image, so the
     # convolutions can tell where in the fixed camera's view a thing is, not only what it is.
     coord_channels: bool = False
+    # Proprioception (LeRobot's observation.state; RT-1 has none): the robot's state vector,
+    # standardised with the training data's mean and std, is one more token per frame. The
+    # statistics come from the data (like action_dim); empty: no state input.
+    state_mean: tuple[float, ...] = ()
+    state_std: tuple[float, ...] = ()
     instruction_buckets: int = 4096  # hashed bag-of-words vocabulary (language goals)
     instruction_dim: int = 512  # FiLM conditioning width (language goals)
     instruction_words: int = 32  # words kept per instruction
@@ -74,6 +82,27 @@ class PolicyConfig:
             _fail("action_dim", self.action_dim, "must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
             _fail("dropout", self.dropout, "must be in [0, 1)")
+        # JSON gives lists: store tuples, so a loaded config equals the one saved.
+        object.__setattr__(self, "view", tuple(float(v) for v in self.view))
+        x0, y0, side = self.view if len(self.view) == 3 else (-1.0, -1.0, 0.0)
+        if min(x0, y0) < 0.0 or side <= 0.0 or max(x0, y0) + side > 1.0 + 1e-9:
+            _fail("view", self.view, "must be (x0, y0, side) with the square inside the image [0, 1]")
+        object.__setattr__(self, "state_mean", tuple(float(v) for v in self.state_mean))
+        object.__setattr__(self, "state_std", tuple(float(v) for v in self.state_std))
+        if len(self.state_mean) != len(self.state_std):
+            _fail("state_std", self.state_std, f"needs one value per state_mean entry ({len(self.state_mean)})")
+        if any(not v > 0 for v in self.state_std):
+            _fail("state_std", self.state_std, "every value must be positive")
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the state vector the policy takes (0: none)."""
+        return len(self.state_mean)
+
+    @property
+    def frame_tokens(self) -> int:
+        """Tokens per history step: TokenLearner's, + 1 for the state."""
+        return self.tokens_per_frame + (1 if self.state_dim else 0)
 
     @property
     def stem_channels(self) -> int:
@@ -110,8 +139,10 @@ _TINY = PolicyConfig(
 PRESETS: dict[str, PolicyConfig] = {
     "tiny": _TINY,
     # The closed-loop sim recipe on 2 CPU cores (examples/recipe_move_near.sh): tiny's network
-    # with a 2-frame history, 4-step action chunks and coordinate channels.
-    "sim": dataclasses.replace(_TINY, history=2, chunk=4, coord_channels=True),
+    # with a 2-frame history, 4-step action chunks, coordinate channels, and the view of the sim's
+    # fixed head camera that holds the counter's workspace (objects, hand, carry height: it
+    # projects inside x, y in [0.2, 0.95] of the image), so 64 px see it 1.3x larger.
+    "sim": dataclasses.replace(_TINY, history=2, chunk=4, coord_channels=True, view=(0.2, 0.2, 0.75)),
     # A quick real run on one GPU (or a patient CPU).
     "small": PolicyConfig(
         image_size=128, width_mult=0.5, depth_mult=1.0, d_model=256, layers=4, heads=4,

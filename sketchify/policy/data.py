@@ -38,6 +38,7 @@ class WindowConfig:
     image_size: int
     history: int
     crop_scale: float
+    view: tuple[float, float, float] = (0.0, 0.0, 1.0)  # PolicyConfig.view
     random_crop: bool = True
     shuffle_buffer: int = 512
     seed: int = 0
@@ -45,6 +46,7 @@ class WindowConfig:
     instruction_words: int = 32
     cache_mb: int = 0  # decoded frames kept in memory per data worker (0: decode every window)
     chunk: int = 1  # actions predicted per step (action chunking; 1: RT-1)
+    state: bool = False  # give each window its frames' state vectors (``state.npy``)
 
 
 class DecodedCache:
@@ -87,27 +89,57 @@ def find_shards(paths: Sequence[str | Path]) -> list[Path]:
     return found
 
 
-def _shard_actions(path: Path) -> Iterator[tuple[str, np.ndarray, tuple[str, ...]]]:
-    """(key, actions, action names) of each sample, reading only those two members of the tar."""
-    actions: dict[str, np.ndarray] = {}
-    names: dict[str, tuple[str, ...]] = {}
+def _shard_arrays(path: Path, member: str) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+    """Each sample's ``member`` array (e.g. "actions.npy") and its meta.json, reading only those
+    members of the tar."""
+    arrays: dict[str, np.ndarray] = {}
+    metas: dict[str, dict[str, Any]] = {}
     try:
         with tarfile.open(path, mode="r:") as tar:
             for info in tar:  # image members are skipped over, never read
                 key, _, ext = info.name.partition(".")
-                if ext not in ("actions.npy", "meta.json"):
+                if ext not in (member, "meta.json"):
                     continue
                 data = tar.extractfile(info).read()  # type: ignore[union-attr]
-                if ext == "actions.npy":
-                    actions[key] = np.load(io.BytesIO(data), allow_pickle=False)
+                if ext == member:
+                    arrays[key] = np.load(io.BytesIO(data), allow_pickle=False)
                 else:
-                    names[key] = tuple(json.loads(data).get("action_names") or ())
+                    metas[key] = json.loads(data)
     except (OSError, tarfile.TarError, ValueError) as err:
         raise PolicyError(f"{path}: unreadable shard: {err}") from err
-    for key, a in actions.items():
+    for key, a in arrays.items():
         if a.ndim != 2:
-            raise PolicyError(f"{path}: sample {key!r}: actions.npy is not (T, A)")
-        yield key, a.astype(np.float32), names.get(key, ())
+            raise PolicyError(f"{path}: sample {key!r}: {member} is not (T, N)")
+    return arrays, metas
+
+
+def _shard_actions(path: Path) -> Iterator[tuple[str, np.ndarray, tuple[str, ...]]]:
+    """(key, actions, action names) of each sample."""
+    actions, metas = _shard_arrays(path, "actions.npy")
+    for key, a in actions.items():
+        yield key, a.astype(np.float32), tuple(metas.get(key, {}).get("action_names") or ())
+
+
+def state_statistics(shards: Sequence[Path]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation (S,) of every state vector of every episode. Every sample must
+    carry ``state.npy`` of one length; a dimension that never varies gets std 1 (so a value that
+    differs at inference is not blown up by a tiny divisor)."""
+    chunks: list[np.ndarray] = []
+    for path in shards:
+        states, metas = _shard_arrays(path, "state.npy")
+        for key in metas:
+            if key not in states:
+                raise PolicyError(f"{path}: sample {key!r} has no state.npy: train without --state, or "
+                                  f"relabel with a pipeline [actions] state_topic")
+            if chunks and states[key].shape[1] != chunks[0].shape[1]:
+                raise PolicyError(f"{path}: sample {key!r} has {states[key].shape[1]} state values, "
+                                  f"others have {chunks[0].shape[1]}")
+            chunks.append(states[key].astype(np.float64))
+    if not chunks:
+        raise PolicyError(f"{shards[0]}: the shards hold no episodes")
+    data = np.concatenate(chunks)
+    std = data.std(axis=0)
+    return data.mean(axis=0), np.where(std > 1e-6, std, 1.0)
 
 
 def action_statistics(shards: Sequence[Path]) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -142,7 +174,7 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
     index = np.arange(t - cfg.history + 1, t + 1)
     valid = index >= 0
     index = np.maximum(index, 0)  # the episode start repeats the first frame
-    box = random_box(cfg.crop_scale, rng) if cfg.random_crop else centre_box(cfg.crop_scale)
+    box = random_box(cfg.crop_scale, rng, cfg.view) if cfg.random_crop else centre_box(cfg.crop_scale, cfg.view)
 
     def decode(data: bytes, what: str) -> np.ndarray:
         return _decode(data, what) if cache is None else cache.get(data, what)
@@ -160,6 +192,10 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
         "valid": valid,  # (D,) bool
         "future": future,  # (D, C) bool
     }
+    if cfg.state:
+        if sample.state is None:
+            raise PolicyError(f"{sample.key}: no state.npy in the shard (train without --state)")
+        item["state"] = np.asarray(sample.state[index], np.float32)  # (D, S)
     if cfg.goal == "language":
         item["instruction"] = instruction_ids(
             sample.meta.get("instruction"), cfg.instruction_buckets, cfg.instruction_words

@@ -63,7 +63,7 @@ class Policy:
             image = np.repeat(image[:, :, None], 3, axis=2)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise PolicyError(f"{what} must be uint8 (H, W, 3) RGB, got {image.dtype} {image.shape}")
-        pixels = crop_resize(image, centre_box(self.cfg.crop_scale), self.cfg.image_size)
+        pixels = crop_resize(image, centre_box(self.cfg.crop_scale, self.cfg.view), self.cfg.image_size)
         return torch.from_numpy(pixels).to(self.device)[None]  # (1, S, S, 3)
 
     def reset(self, goal: np.ndarray | str) -> None:
@@ -82,12 +82,18 @@ class Policy:
             self._goal = self._image(goal, "goal")
 
     @torch.inference_mode()
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        """The action (float32 (A,), de-tokenized) for ``observation``, uint8 (H, W, 3) RGB."""
+    def act(self, observation: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
+        """The action (float32 (A,), de-tokenized) for ``observation``, uint8 (H, W, 3) RGB, and
+        the robot's ``state`` (S,) at that frame when the policy was trained with one."""
         if self._goal is None and self._instruction is None:
             raise PolicyError("call reset(goal) before act(observation)")
         frame = self._image(observation, "observation")[:, None]  # (1, 1, S, S, 3)
-        tokens = self.network.encode(frame, self._goal, self._instruction)  # (1, 1, T, d_model)
+        state_t = None
+        if self.cfg.state_dim:
+            if state is None:
+                raise PolicyError(f"this policy takes the robot state ({self.cfg.state_dim} values) with each frame")
+            state_t = torch.as_tensor(np.asarray(state, np.float32), device=self.device).view(1, 1, -1)
+        tokens = self.network.encode(frame, self._goal, self._instruction, state_t)  # (1, 1, T, d_model)
         if not self._tokens:  # episode start: the first frame fills the history
             self._tokens.extend([tokens] * (self.cfg.history - 1))
         self._tokens.append(tokens)

@@ -25,10 +25,12 @@ def pixels_to_input(images: torch.Tensor) -> torch.Tensor:
 
 
 class PolicyNetwork(nn.Module):
-    """``forward(frames, goal=None, instruction=None) -> logits (B, D, C * A, bins)``.
+    """``forward(frames, goal=None, instruction=None, state=None) -> logits (B, D, C * A, bins)``.
 
     frames: uint8 (B, D, H, W, 3) history, oldest first; goal: uint8 (B, H, W, 3) for sketch and
-    image goals; instruction: int64 (B, words) hashed word ids for language goals.
+    image goals; instruction: int64 (B, words) hashed word ids for language goals; state: float
+    (B, D, S) robot state per frame, when the config has state statistics (one more token per
+    frame, from a small MLP of the standardised state).
     The logits at step i only depend on frames 0..i (the mask in ``transformer.py``). With action
     chunking (C = ``cfg.chunk`` > 1) step i predicts the actions of steps i .. i + C - 1, chunk
     major: index j * A + a is dimension a of step i + j; C = 1 is RT-1's (B, D, A, bins).
@@ -49,23 +51,31 @@ class PolicyNetwork(nn.Module):
         )
         self.to_tokens = nn.Conv2d(self.efficientnet.out_channels, cfg.d_model, 1)
         self.token_learner = TokenLearner(cfg.d_model, cfg.tokens_per_frame)
+        self.state_token = None
+        if cfg.state_dim:
+            self.state_token = nn.Sequential(
+                nn.Linear(cfg.state_dim, cfg.d_model), nn.GELU(), nn.Linear(cfg.d_model, cfg.d_model)
+            )
+            self.register_buffer("state_mean", torch.tensor(cfg.state_mean), persistent=False)
+            self.register_buffer("state_std", torch.tensor(cfg.state_std), persistent=False)
         self.action_queries = nn.Parameter(torch.zeros(1, 1, cfg.chunk * cfg.action_dim, cfg.d_model))
         nn.init.normal_(self.action_queries, std=0.02)
-        mask = rt1_attention_mask(cfg.history, cfg.tokens_per_frame, cfg.chunk * cfg.action_dim)
+        mask = rt1_attention_mask(cfg.history, cfg.frame_tokens, cfg.chunk * cfg.action_dim)
         self.transformer = DecoderTransformer(
             mask, cfg.d_model, cfg.layers, cfg.heads, cfg.ff_dim, cfg.dropout
         )
         self.head = nn.Linear(cfg.d_model, cfg.action_bins)
 
     def forward(self, frames: torch.Tensor, goal: torch.Tensor | None = None,
-                instruction: torch.Tensor | None = None) -> torch.Tensor:
-        return self.decode(self.encode(frames, goal, instruction))
+                instruction: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
+        return self.decode(self.encode(frames, goal, instruction, state))
 
     def encode(self, frames: torch.Tensor, goal: torch.Tensor | None = None,
-               instruction: torch.Tensor | None = None) -> torch.Tensor:
-        """Image tokens of each frame, fused with the goal: (B, D, H, W, 3) -> (B, D, S, d_model).
+               instruction: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
+        """Tokens of each frame, fused with the goal (and its state token):
+        (B, D, H, W, 3) -> (B, D, S, d_model), S = ``cfg.frame_tokens``.
 
-        A frame's tokens depend on that frame and the goal only, so inference caches them.
+        A frame's tokens depend on that frame, its state and the goal only, so inference caches them.
         """
         cfg = self.cfg
         b, d = frames.shape[:2]
@@ -85,7 +95,14 @@ class PolicyNetwork(nn.Module):
             x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
         features = self.efficientnet(x, cond)  # (B*D, C, h, w)
         tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
-        return tokens.view(b, d, cfg.tokens_per_frame, cfg.d_model)
+        tokens = tokens.view(b, d, cfg.tokens_per_frame, cfg.d_model)
+        if self.state_token is None:
+            return tokens
+        if state is None or state.shape != (b, d, cfg.state_dim):
+            got = None if state is None else tuple(state.shape)
+            raise PolicyError(f"this policy takes a state of {cfg.state_dim} values per frame, got {got}")
+        z = (state.to(tokens.dtype) - self.state_mean.to(tokens.dtype)) / self.state_std.to(tokens.dtype)
+        return torch.cat([tokens, self.state_token(z)[:, :, None]], dim=2)  # (B, D, S + 1, d_model)
 
     def decode(self, tokens: torch.Tensor) -> torch.Tensor:
         """(B, D, S, d_model) image tokens -> (B, D, C*A, bins) action logits, step i from steps <= i."""
@@ -93,7 +110,7 @@ class PolicyNetwork(nn.Module):
         b, d = tokens.shape[:2]
         queries = self.action_queries.expand(b, d, -1, -1).to(tokens.dtype)  # (B, D, C*A, d_model)
         sequence = torch.cat([tokens, queries], dim=2).flatten(1, 2)  # (B, D*(S+C*A), d_model)
-        out = self.transformer(sequence).view(b, d, -1, cfg.d_model)[:, :, cfg.tokens_per_frame:]
+        out = self.transformer(sequence).view(b, d, -1, cfg.d_model)[:, :, cfg.frame_tokens:]
         return self.head(out)  # (B, D, C*A, bins)
 
 

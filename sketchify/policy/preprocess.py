@@ -2,7 +2,9 @@
 
 Training takes a random crop (side ``crop_scale`` of the image, same box for every frame of a
 window and its goal, so early fusion stays pixel-aligned); inference takes the centred crop of the
-same size, so the policy sees the same scale in both.
+same size, so the policy sees the same scale in both. Both crops are taken within the policy's
+``view``, a fixed square of the camera image (the whole image by default): with a fixed camera it
+spends the pixels on the workspace.
 """
 
 from __future__ import annotations
@@ -11,16 +13,22 @@ import cv2
 import numpy as np
 
 CropBox = tuple[float, float, float]  # (x0, y0, side), relative to the image
+WHOLE: CropBox = (0.0, 0.0, 1.0)
 
 
-def centre_box(scale: float) -> CropBox:
+def within(view: CropBox, box: CropBox) -> CropBox:
+    """``box``, relative to the square ``view`` of the image, as a box of the whole image."""
+    return (view[0] + box[0] * view[2], view[1] + box[1] * view[2], box[2] * view[2])
+
+
+def centre_box(scale: float, view: CropBox = WHOLE) -> CropBox:
     off = (1.0 - scale) / 2
-    return (off, off, scale)
+    return within(view, (off, off, scale))
 
 
-def random_box(scale: float, rng: np.random.Generator) -> CropBox:
+def random_box(scale: float, rng: np.random.Generator, view: CropBox = WHOLE) -> CropBox:
     x0, y0 = rng.uniform(0.0, 1.0 - scale, size=2)
-    return (float(x0), float(y0), scale)
+    return within(view, (float(x0), float(y0), scale))
 
 
 def crop_resize(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:

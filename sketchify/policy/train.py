@@ -44,10 +44,12 @@ from sketchify.policy.data import (
     action_statistics,
     collate,
     find_shards,
+    state_statistics,
 )
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
 from sketchify.policy.network import PolicyNetwork
+from sketchify.translate.precisions import resolve_training_precision
 
 POLICY_FILE = "policy.safetensors"
 OPTIMIZER_FILE = "optimizer.safetensors"
@@ -71,7 +73,7 @@ class TrainConfig:
     weight_decay: float = 0.01
     warmup_steps: int = -1  # -1: 5% of the steps, at most 1000
     grad_clip: float = 1.0
-    precision: str = "auto"  # "auto" (bf16 on CUDA, fp32 on CPU) | "bf16" | "fp32"
+    precision: str = "auto"  # "auto" (sketchify.translate.precisions.auto_compute) | "bf16" | "fp32"
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 500
@@ -81,6 +83,9 @@ class TrainConfig:
     history: int = 0  # D, frames per window; 0: the preset's
     chunk: int = 0  # actions predicted per step (action chunking); 0: the preset's (1)
     cache_mb: int = 1024  # decoded frames kept in memory per data worker (0: none)
+    state: bool = False  # feed the shards' state vectors (proprioception) to the policy
+    crop_scale: float = 0.0  # RT-1's random crop side (0: the preset's, 0.95; 1: no crop)
+    view: tuple[float, ...] = ()  # (x0, y0, side) of the image the policy sees (empty: the preset's)
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -115,7 +120,7 @@ class TrainConfig:
             batch_size=self.batch_size or batch,
             lr=self.lr or lr,
             warmup_steps=self.warmup_steps if self.warmup_steps >= 0 else min(1000, self.steps // 20),
-            precision=self.precision if self.precision != "auto" else ("bf16" if self.device == "cuda" else "fp32"),
+            precision=resolve_training_precision(self.precision, self.device),  # the one auto
             workers=self.workers if self.workers >= 0 else (4 if self.device == "cuda" else 0),
         )
 
@@ -262,20 +267,24 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
         return network, ckpt.action_tokenizer
     actions, names = action_statistics(shards)
     tokenizer = ActionTokenizer.fit(actions, names, bins=PRESETS[cfg.preset].action_bins)
+    mean, std = state_statistics(shards) if cfg.state else ((), ())
     torch.manual_seed(cfg.seed)
     network = PolicyNetwork(resolve_config(cfg.preset, goal=cfg.goal, image_size=cfg.image_size,
                                            history=cfg.history, chunk=cfg.chunk,
-                                           action_dim=tokenizer.dim))
+                                           action_dim=tokenizer.dim, state_mean=tuple(mean),
+                                           state_std=tuple(std),
+                                           crop_scale=cfg.crop_scale or PRESETS[cfg.preset].crop_scale,
+                                           view=tuple(cfg.view) or PRESETS[cfg.preset].view))
     return network, tokenizer
 
 
 def _loader(shards: list[Path], tokenizer: ActionTokenizer, pc: PolicyConfig, cfg: TrainConfig,
             dist_info: Distributed, start: int) -> torch.utils.data.DataLoader:
     windows = WindowConfig(
-        goal=pc.goal, image_size=pc.image_size, history=pc.history, crop_scale=pc.crop_scale,
+        goal=pc.goal, image_size=pc.image_size, history=pc.history, crop_scale=pc.crop_scale, view=pc.view,
         shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed,
         instruction_buckets=pc.instruction_buckets, instruction_words=pc.instruction_words,
-        cache_mb=cfg.cache_mb, chunk=pc.chunk,
+        cache_mb=cfg.cache_mb, chunk=pc.chunk, state=pc.state_dim > 0,
     )
     dataset = ShardWindows(shards, tokenizer, windows, dist_info.rank, dist_info.world_size,
                            batch_size=cfg.batch_size, skip_batches=start)
@@ -370,7 +379,8 @@ def train(cfg: TrainConfig, resume: bool = False,
         for group in optimizer.param_groups:
             group["lr"] = lr
         with autocast:
-            logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"))  # (B, D, C*A, K)
+            logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"),
+                           batch.get("state"))  # (B, D, C*A, K)
         loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"], batch.get("future"))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -2,12 +2,18 @@
 
 The manifest is rewritten atomically each time a shard is finished, so after a crash it lists
 exactly the shards that are complete; ``--resume`` trusts a shard only if its sha256 matches.
-It holds no times or host names: the same run gives the same manifest bytes.
+It holds no host names and no times but the inputs' mtimes: the same run on the same input
+files gives the same manifest bytes.
+
+Each input is listed with its size, mtime and a content fingerprint (``input_entry``), so
+``--resume`` can tell which recordings changed since and redo only their shards.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +23,10 @@ from sketchify.shards.errors import ShardError
 MANIFEST_NAME = "manifest.json"
 FAILURES_NAME = "failures.jsonl"
 MANIFEST_VERSION = 1
+# The content fingerprint reads this much from the start and from the end of each file: where
+# bag and MCAP writers put headers, indexes and CRCs, so a rewrite shows up without reading
+# gigabytes. A change in the middle alone that keeps size and mtime goes unseen.
+FINGERPRINT_BYTES = 64 * 1024
 # The manifest's translator path when relabel used the bundled default (a path would differ per install).
 BUNDLED_TRANSLATOR = "<bundled default>"
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
@@ -24,6 +34,33 @@ SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 
 def shard_name(index: int) -> str:
     return f"shard-{index:06d}.tar"
+
+
+def input_entry(path: str | Path) -> dict[str, Any]:
+    """A recording as the manifest lists it: path, bytes, mtime_ns and fingerprint (sha256 over
+    each file's relative name, size and first and last FINGERPRINT_BYTES; a directory recording,
+    a ROS 2 bag or a LeRobot dataset, over all its files in sorted order)."""
+    path = Path(path)
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    digest = hashlib.sha256()
+    size = mtime = 0
+    for f in files:
+        st = f.stat()
+        size += st.st_size
+        mtime = max(mtime, st.st_mtime_ns)
+        name = f.relative_to(path).as_posix() if path.is_dir() else ""
+        digest.update(f"{name}\0{st.st_size}\0".encode())
+        digest.update(_ends(f, st.st_size))
+    return {"path": str(path), "bytes": size, "mtime_ns": mtime, "fingerprint": digest.hexdigest()}
+
+
+def _ends(path: Path, size: int) -> bytes:
+    with open(path, "rb") as f:
+        if size <= 2 * FINGERPRINT_BYTES:
+            return f.read()
+        head = f.read(FINGERPRINT_BYTES)
+        f.seek(size - FINGERPRINT_BYTES, os.SEEK_SET)
+        return head + f.read(FINGERPRINT_BYTES)
 
 
 def _validator(name: str):

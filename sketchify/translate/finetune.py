@@ -68,6 +68,7 @@ from sketchify.translate.discriminators import (
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GENERATORS, NORMS, GeneratorConfig, build_generator
 from sketchify.translate.losses import GAN_MODES, GANLoss, mean_over_references, min_l1, real_pairs
+from sketchify.translate.precisions import TRAIN_PRECISIONS, resolve_training_precision
 
 log = logging.getLogger("sketchify")
 
@@ -130,7 +131,7 @@ class FinetuneConfig:
         _check(self.ngf is None or self.ngf >= 1, "ngf", self.ngf, "a positive integer")
         _check(self.netD in DISCRIMINATORS, "netD", self.netD, f"one of {', '.join(DISCRIMINATORS)}")
         _check(self.gan_mode in GAN_MODES, "gan_mode", self.gan_mode, f"one of {', '.join(GAN_MODES)}")
-        _check(self.precision in ("fp32", "bf16", "auto"), "precision", self.precision, "fp32, bf16 or auto")
+        _check(self.precision in TRAIN_PRECISIONS, "precision", self.precision, "fp32, bf16 or auto")
         for name in ("steps", "batch_size", "ndf", "n_layers_D", "checkpoint_every", "keep_checkpoints",
                      "sample_rows", "heldout_max"):
             _check(getattr(self, name) >= 1, name, getattr(self, name), "a positive integer")
@@ -190,6 +191,8 @@ def finetune(cfg: FinetuneConfig, resume: bool = False, progress: bool = True,
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     device = torch.device(cfg.device)
+    # what runs is what the metrics header and checkpoints record: never "auto"
+    cfg = dataclasses.replace(cfg, precision=resolve_training_precision(cfg.precision, cfg.device))
     dtype = _autocast_dtype(cfg.precision, device)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -343,22 +346,10 @@ def resolve_generator(cfg: FinetuneConfig) -> tuple[GeneratorConfig, dict[str, t
 
 
 def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    """None for fp32; bf16 when asked, or for ``auto`` where the hardware runs it fast."""
-    if precision == "fp32":
-        return None
-    if precision == "bf16":
-        return torch.bfloat16
-    if device.type == "cuda":
-        return torch.bfloat16 if torch.cuda.is_bf16_supported() else None
-    return torch.bfloat16 if _cpu_has_fast_bf16() else None
-
-
-def _cpu_has_fast_bf16() -> bool:
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    """None for fp32; bf16 when asked, or for ``auto`` where ``precisions.auto_compute`` says the
+    hardware runs it natively."""
+    resolved = resolve_training_precision(precision, str(device))
+    return torch.bfloat16 if resolved == "bf16" else None
 
 
 def _autocast(device: torch.device, dtype: torch.dtype | None):

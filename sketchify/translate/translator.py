@@ -13,10 +13,11 @@ channel 0 -> (y + 1) / 2 * 255 -> uint8 by truncation (numpy ``astype``, as upst
 PIL-bicubic resize back to the input size.
 
 Speed: ``inference_mode``, channels_last bf16 weights and activations (statistics in fp32) on
-CPUs with AMX or AVX512-BF16 and on CUDA, all cores. Precision ``fast``
-(what ``auto`` picks on CPUs without fast bf16) stays in fp32 but runs the stride-1 3x3 convs --
-~89% of a ResNet generator's FLOPs -- as Winograd F(4x4, 3x3) (``winograd.py``): 4x fewer
-multiplies there, outputs within float noise of ``fp32`` (a fraction of a gray level). ``fp32``
+CPUs with AMX or AVX512-BF16 and on CUDA, all cores (``auto``: the one decision of
+``precisions.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
+``fast`` (what ``auto`` picks on CPUs without fast bf16) stays in fp32 but runs the stride-1 3x3
+convs -- ~89% of a ResNet generator's FLOPs -- as Winograd F(8x8, 3x3) (``winograd.py``): 5.8x
+fewer multiplies there, outputs a few thousandths of a gray level from ``fp32`` on average. ``fp32``
 is the exact path, conv for conv and NCHW as PhotoSketch runs it. On
 CPU the network runs image by image inside a batch: at 256x256 one image already gives every conv
 >= 4096 GEMM rows, and multi-threaded norm reductions split their rows by batch size, so only a
@@ -41,7 +42,7 @@ from torch.nn import functional as F
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
-from sketchify.translate.precisions import PRECISIONS
+from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.winograd import TapConv, WinogradConv3x3
 
@@ -55,32 +56,15 @@ Step = Callable[[torch.Tensor], torch.Tensor]
 
 def cpu_has_fast_bf16() -> bool:
     """AMX or AVX512-BF16: where oneDNN runs bf16 convs natively (elsewhere bf16 is emulated)."""
-    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
-        fn = getattr(torch.cpu, probe, None)
-        if fn is not None:
-            try:
-                if fn():
-                    return True
-            except RuntimeError:
-                pass
-    try:
-        flags = Path("/proc/cpuinfo").read_text(errors="replace")
-    except OSError:
-        return False
-    return any(f in flags.split() for f in ("amx_bf16", "avx512_bf16"))
+    return cpu_features().fast_bf16
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
-    if precision not in PRECISIONS:
-        raise TranslatorError(
-            f"precision must be one of {', '.join(PRECISIONS)}, not {precision!r}"
-        )
-    if precision != "auto":
-        return precision
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    # emulated bf16 is slower than fp32 on AVX2; there fp32 with Winograd convs is the fast path
-    return "bf16" if cpu_has_fast_bf16() else "fast"
+    """The translator's spelling of the one ``auto`` decision (``precisions.auto_compute``)."""
+    try:
+        return resolve_translator_precision(precision, str(device))
+    except ValueError as err:
+        raise TranslatorError(str(err)) from err
 
 
 def available_cores() -> int:
@@ -199,7 +183,7 @@ def compile_generator(
 ) -> list[Step]:
     """The generator's module tree as a flat list of fused inference steps (sharing nothing).
 
-    ``winograd``: run stride-1 3x3 convs as Winograd F(4x4, 3x3) and convs with a few outputs
+    ``winograd``: run stride-1 3x3 convs as Winograd F(8x8, 3x3) and convs with a few outputs
     as tap GEMMs (``winograd.py``); fp32 only.
     """
     children = list(net.children())

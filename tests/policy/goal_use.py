@@ -152,7 +152,7 @@ def first_step_direction_accuracy(policy, seeds: range) -> float:
     return hits / total
 
 
-def train_goal_use_policy(root: Path, constant_goal: bool, goal: str = "sketch", steps: int = 60,
+def train_goal_use_policy(root: Path, constant_goal: bool, goal: str = "sketch", steps: int = 120,
                           scenes: int = 40) -> Path:
     """Train a tiny policy on the goal-use shards of scenes 0..scenes-1 (about 15 s on 2 CPU
     cores); returns its ``policy.safetensors``."""

@@ -14,7 +14,7 @@ HELD_OUT = range(1000, 1020)
 
 
 def test_trained_policy_follows_its_goal_and_a_goal_blind_one_cannot(tmp_path_factory):
-    # Trained by sketchify.policy.train (tiny preset, 32 px, 60 steps): see goal_use.py.
+    # Trained by sketchify.policy.train (tiny preset, 32 px, 120 steps): see goal_use.py.
     policies = shared_goal_use_policies(tmp_path_factory)
     follows, blind = Policy.load(policies["follows"]), Policy.load(policies["blind"])
     follows_acc = first_step_direction_accuracy(follows, HELD_OUT)

@@ -21,9 +21,9 @@ from sketchify.relabel import (
     RecordingPlan,
     RelabelConfig,
     RelabelError,
+    find_inputs,
     parse_mix,
     plan_shards,
-    recording_prefixes,
     relabel,
 )
 from sketchify.shards import ShardError, open_shards, read_manifest, sha256_file
@@ -36,6 +36,10 @@ def _files(out: Path) -> dict[str, bytes]:
 
 
 def _run(inputs, out, translator, **kw) -> int:
+    return _summary(inputs, out, translator, **kw).exit_code
+
+
+def _summary(inputs, out, translator, **kw):
     kw.setdefault("episodes_per_shard", 2)
     kw.setdefault("workers", 1)
     config = RelabelConfig(
@@ -45,7 +49,7 @@ def _run(inputs, out, translator, **kw) -> int:
         progress=False,
         **kw,
     )
-    return relabel(config).exit_code
+    return relabel(config)
 
 
 def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
@@ -86,15 +90,16 @@ def test_plan_packs_recordings_in_order():
     assert [s.episodes for s in plan_shards(recs, [1] * 6, per_shard=4)] == [4, 2]
 
 
-def test_same_stem_in_two_directories_gets_unique_keys(tmp_path):
-    plans = recording_prefixes(
-        [str(tmp_path / "a/run.bag"), str(tmp_path / "b/run.bag"), str(tmp_path / "x.mcap")]
-    )
-    assert [p.prefix for p in plans] == ["a_run_bag", "b_run_bag", "x"]
+def test_keys_are_paths_inside_their_input(tmp_path):
+    for rel in ("a/run.mcap", "b/run.mcap", "x.mcap"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes(b"")
+    plans = find_inputs([str(tmp_path)])
+    assert [p.prefix for p in plans] == ["a_run", "b_run", "x"]
     assert plans[2].prefix == plans[2].natural
-    # "x_000" could be episode 0 of a split "x": both get their paths.
-    plans = recording_prefixes([str(tmp_path / "a/x.mcap"), str(tmp_path / "b/x_000.mcap")])
-    assert [p.prefix for p in plans] == ["a_x_mcap", "b_x_000_mcap"]
+    # Given one by one, both would be "run": refused, never renamed.
+    with pytest.raises(RelabelError, match=r"run\.mcap: its sample keys \('run'\) are \S+run\.mcap's too"):
+        find_inputs([str(tmp_path / "a/run.mcap"), str(tmp_path / "b/run.mcap")])
 
 
 def test_parse_mix():
@@ -118,7 +123,7 @@ def test_split_recordings_are_planned_by_episode_count(tmp_path, tiny_translator
     assert [(e["keys"], e["steps"]) for e in shards] == [(["a_000", "a_001"], 6), (["b", "c"], 6)]
 
 
-def test_stem_like_a_split_episode_id_gets_no_duplicate_key(tmp_path, tiny_translator):
+def test_stem_like_a_split_episode_id_is_refused_when_split(tmp_path, tiny_translator):
     from sketchify.pipeline import EpisodesConfig
 
     inp = tmp_path / "IN"
@@ -126,9 +131,33 @@ def test_stem_like_a_split_episode_id_gets_no_duplicate_key(tmp_path, tiny_trans
     write_recording(inp, "x", "mcap", seed=1, n=6, gap_after=2)  # x_000, x_001
     write_recording(inp, "x_000", "mcap", seed=2, n=3)
     pipeline = Pipeline().replace(episodes=EpisodesConfig(split="gap", gap_s=2.0))
-    out = tmp_path / "out"
-    assert _run([inp], out, tiny_translator, pipeline=pipeline) == 0
-    assert [s.key for s in open_shards(out)] == ["x_mcap_000", "x_mcap_001", "x_000_mcap"]
+    with pytest.raises(RelabelError, match=r"x_000\.mcap: its sample keys .* of \S*x\.mcap's episodes"):
+        _run([inp], tmp_path / "out", tiny_translator, pipeline=pipeline)
+    # One episode per file: no clash.
+    assert _run([inp], tmp_path / "out", tiny_translator) == 0
+    assert [s.key for s in open_shards(tmp_path / "out")] == ["x", "x_000"]
+
+
+def test_adding_a_recording_changes_no_other_key(tmp_path, tiny_translator):
+    """Keys (and so A's draws) of a recording depend on it alone: a recording added later, even
+    one with the same stem elsewhere, renames nothing."""
+    inp = tmp_path / "IN"
+    inp.mkdir()
+    write_recording(inp, "run", "mcap", seed=1, n=3)
+    write_recording(inp, "other", "mcap", seed=2, n=3)
+    before = {s.key: s.meta for s in _samples(inp, tmp_path / "one", tiny_translator)}
+    (inp / "sub").mkdir()
+    write_recording(inp / "sub", "run", "mcap", seed=3, n=3)
+    write_recording(inp, "aaa", "mcap", seed=4, n=3)
+    after = {s.key: s.meta for s in _samples(inp, tmp_path / "two", tiny_translator)}
+    assert sorted(after) == ["aaa", "other", "run", "sub_run"]
+    for key, meta in before.items():
+        assert after[key]["goal"] == meta["goal"]  # the same kind and the same draws
+
+
+def _samples(inp, out, translator):
+    assert _run([inp], out, translator) == 0
+    return list(open_shards(out))
 
 
 def test_same_stem_twice_end_to_end(tmp_path, tiny_translator):
@@ -139,7 +168,7 @@ def test_same_stem_twice_end_to_end(tmp_path, tiny_translator):
     out = tmp_path / "out"
     assert _run([inp], out, tiny_translator) == 0
     samples = list(open_shards(out))
-    assert [s.key for s in samples] == ["left_run_mcap", "right_run_mcap"]
+    assert [s.key for s in samples] == ["left_run", "right_run"]
     assert [s.meta["episode_id"] for s in samples] == ["run", "run"]
     assert np.array_equal(samples[1].actions, action_rows(2, 3))
 
@@ -153,8 +182,13 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
 ):
     one, two = tmp_path / "one", tmp_path / "two"
     assert _run([six_recordings], one, tiny_translator, workers=1) == 0
-    assert _run([six_recordings], two, tiny_translator, workers=2) == 0
+    pooled = _summary([six_recordings], two, tiny_translator, workers=2)
+    assert pooled.exit_code == 0
     assert _files(one) == _files(two)
+    # The pool is capped by the core count: on one core this compares two one-worker runs.
+    from sketchify.relabel.config import usable_cores
+
+    assert len(pooled.workers) == min(2, usable_cores()), pooled.workers
     assert sorted(_files(one)) == ["failures.jsonl", "manifest.json"] + [
         f"shard-00000{i}.tar" for i in range(3)
     ]
@@ -173,22 +207,23 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
     import webdataset as wds
 
     recorded = {}
-    for path in manifest["inputs"]:
-        (episode,) = read_recording(Path(path), Pipeline())
+    for entry in manifest["inputs"]:
+        (episode,) = read_recording(Path(entry["path"]), Pipeline())
         recorded[episode.id] = episode
     urls = [str(one / e["name"]) for e in manifest["shards"]]
     samples = list(wds.WebDataset(urls, shardshuffle=False).decode())
-    assert sorted(s["__key__"] for s in samples) == sorted(recorded)
+    keys = ["ep0", "ep1", "ep2", "ep3", "more_ep4", "more_ep5"]  # paths inside IN
+    assert sorted(s["__key__"] for s in samples) == keys
     meta_schema = _validator("shard-sample.schema.json")
     kinds = set()
     for s in samples:
-        ep = recorded[s["__key__"]]
         meta = s["meta.json"]
+        ep = recorded[meta["episode_id"]]
         meta_schema.validate(meta)
         kinds.add(meta["goal"]["kind"])
         assert meta["frames"] == 5 and meta["action_names"] == list(ACTION_NAMES)
         assert s["actions.npy"].dtype == np.float32 and np.array_equal(s["actions.npy"], ep.actions)
-        seed = int(s["__key__"].removeprefix("ep"))
+        seed = int(s["__key__"].rsplit("ep", 1)[1])
         assert np.array_equal(s["actions.npy"], action_rows(seed, 5))
         assert np.array_equal(s["timestamps.npy"], ep.stamps_ns)
         assert [s[f"obs.{i:04d}.jpg"] for i in range(5)] == [f.data for f in ep.frames]
@@ -261,7 +296,7 @@ def test_one_truncated_recording_among_six(six_recordings, tmp_path, tiny_transl
     assert len(lines) == 1
     failure = json.loads(lines[0])
     assert failure["path"] == str(bad) and failure["episode"] is None and failure["reason"]
-    assert sorted(s.key for s in open_shards(out)) == ["ep1", "ep2", "ep3", "ep4", "ep5"]
+    assert sorted(s.key for s in open_shards(out)) == ["ep1", "ep2", "ep3", "more_ep4", "more_ep5"]
     manifest = read_manifest(out)
     assert manifest["totals"]["failures"] == 1 and manifest["shards"][0]["failures"] == [failure]
 
@@ -293,18 +328,18 @@ def test_cli_exit_codes_and_foreign_files(six_recordings, tmp_path, tiny_transla
 def test_write_error_names_the_shard_and_leaves_no_half_shard(
     six_recordings, tmp_path, tiny_translator, monkeypatch
 ):
-    from sketchify.shards import writer
+    from sketchify.relabel import shard_writer
 
     calls = {"n": 0}
-    real = writer._HashingFile.write
+    real = shard_writer._member
 
-    def disk_fills(self, data):
+    def disk_fills(name, data):
         calls["n"] += 1
         if calls["n"] > 40:
             raise OSError(28, "No space left on device")
-        return real(self, data)
+        return real(name, data)
 
-    monkeypatch.setattr(writer._HashingFile, "write", disk_fills)
+    monkeypatch.setattr(shard_writer, "_member", disk_fills)
     out = tmp_path / "out"
     with pytest.raises(
         ShardError, match=r"shard-00000\d\.tar: cannot write shard: .*No space left"
@@ -431,3 +466,144 @@ def test_third_party_two_camera_protobuf_mcap(tmp_path, tiny_translator):
     assert sample.goal == written["right"][-1]
     assert np.array_equal(sample.actions, written["actions"].astype(np.float32))
     assert sample.meta["image"]["topic"] == "/right/image" and sample.meta["instruction"] is None
+
+
+def test_main_process_imports_neither_ray_nor_torch(six_recordings, tmp_path, tiny_translator):
+    code = (
+        "import sys; from sketchify.cli import main; "
+        f"rc = main(['relabel', {str(six_recordings)!r}, {str(tmp_path / 'o')!r}, '--translator', "
+        f"{str(tiny_translator)!r}, '--workers', '2', '--batch-size', '2', '--no-progress']); "
+        "print(rc, 'ray' in sys.modules, 'torch' in sys.modules)"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO)
+    from sketchify.relabel.config import usable_cores
+
+    # The main process of a pooled run imports neither Ray nor torch (T runs in the workers).
+    torch_in_main = usable_cores() < 2  # one core: one worker, in-process
+    assert result.stdout.splitlines()[-1].split() == ["0", "False", str(torch_in_main)], result.stderr
+    assert len(list(open_shards(tmp_path / "o"))) == 6
+
+
+def test_resume_redoes_the_shards_of_changed_recordings_only(
+    six_recordings, tmp_path, tiny_translator, caplog
+):
+    out = tmp_path / "out"
+    assert _run([six_recordings], out, tiny_translator) == 0
+    before = _files(out)
+    changed = six_recordings / "ep0.mcap"  # in shard-000000 with ep1
+    write_recording(six_recordings, "ep0", "mcap", seed=42)
+    fresh = tmp_path / "fresh"
+    assert _run([six_recordings], fresh, tiny_translator) == 0
+    with caplog.at_level("WARNING", logger="sketchify"):
+        summary = _summary([six_recordings], out, tiny_translator, resume=True)
+    assert summary.exit_code == 0 and summary.reused_shards == 2
+    assert f"shard-000000.tar: redoing it, {changed} changed since" in caplog.text
+    after = _files(out)
+    assert after == _files(fresh)  # the same as a fresh run on the changed inputs
+    assert after["shard-000000.tar"] != before["shard-000000.tar"]
+    assert after["shard-000001.tar"] == before["shard-000001.tar"]
+    entry = next(i for i in read_manifest(out)["inputs"] if i["path"] == str(changed))
+    assert entry["bytes"] == changed.stat().st_size and entry["mtime_ns"] == changed.stat().st_mtime_ns
+
+
+def test_joined_parts_are_the_bytes_shardwriter_writes(six_recordings, tmp_path, tiny_translator):
+    """A shard joined from parts (one episode each here) is byte for byte the tar that
+    sketchify.shards.ShardWriter writes for the same samples."""
+    from sketchify.shards import write_shard
+
+    out = tmp_path / "out"
+    assert _run([six_recordings], out, tiny_translator, episodes_per_shard=3, batch_size=1) == 0
+    for entry in read_manifest(out)["shards"]:
+        samples = list(open_shards(out / entry["name"]))
+        assert len(samples) == 3
+        write_shard(tmp_path / entry["name"], samples)
+        assert (tmp_path / entry["name"]).read_bytes() == (out / entry["name"]).read_bytes()
+
+
+def test_tar_headers_match_tarfile():
+    import tarfile
+
+    from sketchify.relabel.shard_writer import member_header
+
+    for name, size in (("a.meta.json", 0), ("k" * 90 + ".obs.0001.jpg", 12345), ("ü.png", 7), ("x" * 120, 1)):
+        info = tarfile.TarInfo(name)
+        info.size, info.mtime, info.mode, info.uid, info.gid = size, 0, 0o644, 0, 0
+        info.uname = info.gname = ""
+        assert member_header(name, size) == info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+
+
+def test_planning_reads_indexes_only(tmp_path, monkeypatch):
+    """Split by gap, the plan's counts come from the MCAP message indexes and the ROS 1 bag
+    index: no chunk is decompressed, no image decoded."""
+    from sketchify.episodes import reader, sources
+    from sketchify.pipeline import EpisodesConfig
+    from sketchify.relabel import find_inputs, make_plan
+
+    inp = tmp_path / "IN"
+    inp.mkdir()
+    write_recording(inp, "a", "mcap", seed=1, n=6, gap_after=2)  # two episodes
+    write_recording(inp, "b", "ros1", seed=2, n=6, gap_after=3)  # two episodes
+    write_recording(inp, "c", "mcap", seed=3, n=3)
+
+    def payload(*_a, **_k):
+        raise AssertionError("planning read a message payload")
+
+    monkeypatch.setattr(sources.McapSource, "_chunk_records", payload)
+    monkeypatch.setattr(sources.RosbagsSource, "read", payload)
+    monkeypatch.setattr(reader, "image_of", payload)
+    pipeline = Pipeline().replace(episodes=EpisodesConfig(split="gap", gap_s=2.0))
+    shards = make_plan(find_inputs([str(inp)], pipeline), pipeline, per_shard=4, per_part=2)
+    assert [(s.labels, s.episodes) for s in shards] == [
+        ([str(inp / "a.mcap"), str(inp / "b.bag")], 4),
+        ([str(inp / "c.mcap")], 1),
+    ]
+    assert [[p.episodes for p in s.parts] for s in shards] == [[2, 2], [1]]
+
+
+def _noise_recording(path: Path, frames: int, side: int = 768) -> Path:
+    import cv2
+
+    from sketchify.episodes.writer import RecordingWriter, header
+
+    rng = np.random.default_rng(0)
+    jpegs = [
+        cv2.imencode(".jpg", rng.integers(0, 255, (side, side, 3), np.uint8))[1].tobytes()
+        for _ in range(3)
+    ]
+    layout = {"dim": [{"label": f"a{i}", "size": 1, "stride": 1} for i in range(3)]}
+    with RecordingWriter(path, "mcap") as w:
+        for t in range(frames):
+            ns = 1_700_000_000_000_000_000 + t * 100_000_000
+            msg = {"header": header(ns, "cam"), "format": "jpeg", "data": jpegs[t % 3]}
+            w.write("/camera/image/compressed", "sensor_msgs/msg/CompressedImage", ns, msg)
+            act = {"layout": layout, "data": np.zeros(3, np.float32)}
+            w.write("/action", "std_msgs/msg/Float32MultiArray", ns + 1_000_000, act)
+    return path
+
+
+_PEAK = (
+    "import resource, sys; from sketchify.cli import main; rc = main(sys.argv[1:]); "
+    "print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+)
+
+
+@pytest.mark.slow
+def test_peak_memory_does_not_follow_the_recording_length(tmp_path, tiny_translator):
+    """A recording 25x longer (~100 MB of frames) leaves a worker's peak RSS where it was:
+    frames wait in a temporary file and stream into the tar one at a time."""
+    peaks = []
+    for frames in (12, 320):
+        inp = tmp_path / f"in{frames}"
+        inp.mkdir()
+        _noise_recording(inp / "long.mcap", frames)
+        args = ["relabel", str(inp), str(tmp_path / f"out{frames}"), "--translator",
+                str(tiny_translator), "--workers", "1", "--no-progress"]  # fmt: skip
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        result = subprocess.run([sys.executable, "-c", _PEAK, *args], capture_output=True, text=True, env=env, cwd=REPO)
+        rc, peak_kb = result.stdout.splitlines()[-1].split()
+        assert rc == "0", result.stderr
+        peaks.append(int(peak_kb) / 1024)
+    size_mb = (tmp_path / "in320" / "long.mcap").stat().st_size / 1e6
+    assert size_mb > 80
+    assert peaks[1] - peaks[0] < 0.25 * size_mb, (peaks, size_mb)

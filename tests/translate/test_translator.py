@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from cpu_fixtures import CPUS, fake_cpu
 
 from sketchify.translate import translator as translator_mod
 from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
@@ -186,10 +187,10 @@ def test_missing_default_checkpoint_is_a_clear_error(tmp_path, monkeypatch):
         Translator.load(None)
 
 
-def test_auto_precision_follows_the_cpu(monkeypatch):
-    monkeypatch.setattr(translator_mod, "cpu_has_fast_bf16", lambda: True)
+def test_auto_precision_follows_the_cpu(monkeypatch, tmp_path):
+    fake_cpu(monkeypatch, tmp_path, CPUS["sapphire-rapids"])
     assert translator_mod.resolve_precision("auto", torch.device("cpu")) == "bf16"
-    monkeypatch.setattr(translator_mod, "cpu_has_fast_bf16", lambda: False)
+    fake_cpu(monkeypatch, tmp_path, CPUS["epyc-avx2"])
     # emulated bf16 is slow: fp32 arithmetic with Winograd convs (test_winograd.py)
     assert translator_mod.resolve_precision("auto", torch.device("cpu")) == "fast"
     assert translator_mod.resolve_precision("fp32", torch.device("cpu")) == "fp32"
