@@ -35,11 +35,11 @@ class PolicyCheckpoint:
 
 
 def _write(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
-    from safetensors.torch import save
+    from sketchify.tensorfile import safetensors_bytes
 
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
     try:
-        atomic_write_bytes(path, save(tensors, metadata=metadata))
+        atomic_write_bytes(path, safetensors_bytes(tensors, metadata))
     except OSError as err:
         raise PolicyError(f"{path}: cannot write checkpoint: {err}") from err
 

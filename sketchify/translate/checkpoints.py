@@ -135,7 +135,7 @@ def save_translator(
     extra: Mapping[str, torch.Tensor] | None = None,
 ) -> Path:
     """Write our checkpoint atomically (temp name + fsync + rename); returns the path."""
-    from safetensors.torch import save_file
+    from sketchify.tensorfile import safetensors_bytes
 
     path = Path(path)
     state = generator.state_dict() if isinstance(generator, nn.Module) else dict(generator)
@@ -156,8 +156,9 @@ def save_translator(
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        save_file(tensors, tmp, metadata=metadata)
-        with open(tmp, "rb+") as fh:
+        with open(tmp, "wb") as fh:
+            fh.write(safetensors_bytes(tensors, metadata))
+            fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:

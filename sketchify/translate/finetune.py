@@ -42,12 +42,12 @@ import cv2
 import numpy as np
 import torch
 from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
 from torch import nn
 
 from sketchify import __version__
 from sketchify.atomic import atomic_write_bytes
 from sketchify.errors import ConfigError, located
+from sketchify.tensorfile import safetensors_bytes
 from sketchify.translate import checkpoints
 from sketchify.translate.data import (
     AugmentConfig,
@@ -504,7 +504,7 @@ def save_checkpoint(out: Path, cfg: FinetuneConfig, gen_cfg: GeneratorConfig, st
                 "config": json.dumps(cfg.to_json()), "generator": json.dumps(gen_cfg.to_dict()),
                 "param_groups": json.dumps(groups)}
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    atomic_write(state_path, save_safetensors(tensors, metadata=metadata))
+    atomic_write(state_path, safetensors_bytes(tensors, metadata))
 
 
 def _prefixed(prefix: str, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -26,7 +26,8 @@ def scenes(tmp_path: Path) -> list[Path]:
 def saved(driver, path: str) -> bool:
     """Wait until the page says it saved ``path``."""
     el = driver.find_element(By.ID, "status")
-    WebDriverWait(driver, 10).until(lambda d: el.text.startswith(("saved ", "not saved")))
+    # Generous: with two test workers and Chromium on two cores a save can take seconds.
+    WebDriverWait(driver, 30).until(lambda d: el.text.startswith(("saved ", "not saved")))
     assert el.text == f"saved {path}"
     return True
 
