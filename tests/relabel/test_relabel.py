@@ -406,7 +406,8 @@ def _descendants(pid: int) -> list[int]:
 def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     inp = tmp_path / "IN"
     inp.mkdir()
-    for i in range(12):
+    episodes = 24
+    for i in range(episodes):
         write_recording(inp, f"ep{i:02d}", "mcap", seed=i, n=4)
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
@@ -415,21 +416,22 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
         [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    # Kill a worker as soon as one exists: waiting for a first shard raced with a job of tiny
+    # episodes that the workers had already finished. The workers are the forkserver's children
+    # (the resource tracker is another child of main).
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if (out / "shard-000000.tar").exists():
-            break
+    workers: list[int] = []
+    while time.monotonic() < deadline and proc.poll() is None and not workers:
+        servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
+        workers = [w for p in servers for w in _descendants(p)]
         time.sleep(0.02)
-    # The workers are the forkserver's children (the resource tracker is another child of main).
-    servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
-    workers = [w for p in servers for w in _descendants(p)]
     assert workers and proc.poll() is None
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
-    assert len(list(open_shards(out))) == 12
+    assert len(list(open_shards(out))) == episodes
 
 
 def test_examples_relabel(tmp_path, tiny_translator):
