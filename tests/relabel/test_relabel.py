@@ -416,14 +416,15 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
         [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    # Kill a worker as soon as one exists: waiting for a first shard raced with a job of tiny
-    # episodes that the workers had already finished. The workers are the forkserver's children
-    # (the resource tracker is another child of main).
+    # Kill a worker once the job is under way (a first shard written) and while workers are
+    # still busy: 24 episodes keep them busy well past the first shard. The workers are the
+    # forkserver's children (the resource tracker is another child of main).
     deadline = time.monotonic() + 120
     workers: list[int] = []
     while time.monotonic() < deadline and proc.poll() is None and not workers:
-        servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
-        workers = [w for p in servers for w in _descendants(p)]
+        if (out / "shard-000000.tar").exists():
+            servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
+            workers = [w for p in servers for w in _descendants(p)]
         time.sleep(0.02)
     assert workers and proc.poll() is None
     os.kill(workers[0], signal.SIGKILL)
