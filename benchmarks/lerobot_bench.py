@@ -33,7 +33,6 @@ import contextlib
 import io
 import json
 import os
-import platform
 import tempfile
 import time
 from collections.abc import Callable
@@ -43,6 +42,8 @@ import av
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from sketchify.translate.precisions import cpu_model
 
 CAMERA = "observation.images.top"
 ENCODERS = {"h264": "libx264", "mpeg4": "mpeg4", "av1": "libsvtav1"}
@@ -195,16 +196,6 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return 99.0 if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
@@ -253,11 +244,11 @@ def main() -> None:
     )  # fmt: skip
     args = ap.parse_args()
     if args.round_trip is not None:
-        print(f"CPU: {_cpu()}; PyAV {av.__version__}")
+        print(f"CPU: {cpu_model()}; PyAV {av.__version__}")
         with tempfile.TemporaryDirectory() as tmp:
             round_trip(args.round_trip, Path(tmp), ["h264", "av1", "mpeg4"])
         return
-    print(f"CPU: {_cpu()} ({os.cpu_count()} cores); PyAV {av.__version__}; {args.episodes} episodes x "
+    print(f"CPU: {cpu_model()} ({os.cpu_count()} cores); PyAV {av.__version__}; {args.episodes} episodes x "
           f"{args.frames} frames, {args.size}x{args.size} {args.vcodec}; load average {_load()}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "bench"

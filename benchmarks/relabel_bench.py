@@ -42,6 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sketchify.relabel.config import usable_cores
+from sketchify.translate.precisions import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "examples"))
 
@@ -227,23 +230,6 @@ def _ctx():
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        return os.cpu_count() or 1
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="relabel throughput beside its I/O and translator floors")
     p.add_argument("--episodes", type=int, default=200, help="generated episodes (recordings)")
@@ -279,7 +265,7 @@ def _row(engine: str, w: int, runs: list[dict], start: float, io_s: float, t_s: 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    counts = [int(w) for w in args.workers.split(",")] if args.workers else list(range(1, _cores() + 1))
+    counts = [int(w) for w in args.workers.split(",")] if args.workers else list(range(1, usable_cores() + 1))
     engines = [e.strip() for e in args.engines.split(",")]
 
     from sketchify.pipeline import Pipeline
@@ -300,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         goals = goal_frames(paths, args.seed, dict(Pipeline().goal.mix), args.batch_size)
         print(
             f"# {len(paths)} episodes x {args.frames} frames of {args.size}x{args.size} JPEG ({mb:.1f} MB), "
-            f"{sum(map(len, goals))} goals need T; {_cpu_name()}, {_cores()} cores; "
+            f"{sum(map(len, goals))} goals need T; {cpu_model()}, {usable_cores()} cores; "
             f"{args.threads} threads/worker; precision {args.precision}; "
             f"{args.episodes_per_shard} episodes/shard, {args.batch_size} per part"
         )

@@ -296,10 +296,6 @@ def _metrics(cfg: EvalConfig, policies: list[PolicySpec], t_sha: str | None,
 
 
 def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} x {os.cpu_count()}"
-    except OSError:
-        pass
-    return f"{platform.processor() or 'unknown'} x {os.cpu_count()}"
+    from sketchify.translate.precisions import cpu_model
+
+    return f"{cpu_model()} x {os.cpu_count()}"

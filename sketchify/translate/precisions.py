@@ -91,6 +91,19 @@ def _features_from_torch() -> CpuFeatures:
     )
 
 
+def cpu_model() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` (what benchmarks and run records name)."""
+    try:
+        for line in CPUINFO.read_text(errors="replace").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown CPU"
+
+
 def cpu_features() -> CpuFeatures:
     return _features_at(str(CPUINFO))
 
