@@ -5,17 +5,22 @@ with the same scene as examples/make_examples.py), for each engine and worker co
 every column measured here:
 
 - ``wall``: the whole job in a fresh process (interpreter, imports, plan, workers, T, shards);
-- ``start``: the same for a one-episode input (what a run costs before it does any work);
-- ``ep/s``, ``frames/s``: over ``wall``; ``frames/s>start``: over ``wall - start``, the rate once
-  the workers run (the fixed start-up excluded);
+- ``startT``: the same for a one-episode input, the first recording whose goal needs T (torch
+  imported, T loaded): what a run costs before it does any work, and what any job of many
+  episodes pays before its workers run;
+- ``start0``: the same for the first recording whose goal needs no T (torch is never imported);
+- ``ep/s``, ``frames/s``: over ``wall``; ``frames/s>start``: over ``wall - startT``, the rate
+  once the workers run (the fixed start-up excluded);
 - ``io``: the I/O floor: every message of every recording read with the mcap library (chunks
   decompressed, CRCs checked; no CDR or image decoding) and its bytes written into tar files,
   fsynced, with the same number of processes;
 - ``T``: the translator floor: the goal frames relabel sends to T (the same ones, chosen by the
   mix) decoded and pushed through T alone, in the same batches, with the same processes;
-- ``bound``: 1.25 x (io + T) / workers + start, the issue's target for ``wall``;
+- ``bound``: 1.25 x (io + T) / workers + startT, the issue's target for ``wall``;
 - ``rss/worker``: the peak RSS of the largest process that ran parts (the main process with one
   local worker).
+
+Last, per engine, the throughput of each worker count over one worker's (the issue's ">= 1.8x").
 
 With ``--big-mb N`` it also relabels one recording of about N MB (large noise frames) with 1 and
 2 workers and prints the peak RSS per worker.
@@ -188,6 +193,14 @@ def translator_floor(
         return time.perf_counter() - t0
 
 
+def _first(paths: list[Path], seed: int, mix: dict[str, float], needs_t: bool) -> Path:
+    """The first recording whose goal needs T (or needs none), as relabel draws its kind."""
+    from sketchify.relabel.augment import choose_kind, needs_translator
+
+    found = (p for p in paths if needs_translator(choose_kind(seed, p.stem, mix)) == needs_t)
+    return next(found, paths[0])
+
+
 def _noop(_: int) -> None:
     time.sleep(0.2)
 
@@ -250,14 +263,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _row(engine: str, w: int, runs: list[dict], start: float, io_s: float, t_s: float) -> str:
+def _row(
+    engine: str, w: int, runs: list[dict], starts: tuple[float, float], io_s: float, t_s: float
+) -> str:
     best = min(runs, key=lambda r: r["wall"])
     wall, eps, steps = best["wall"], best["episodes"], best["steps"]
-    bound = 1.25 * (io_s + t_s) / w + start
+    start_t, start0 = starts
+    bound = 1.25 * (io_s + t_s) / w + start_t
     # "n/a" when the one-episode run took longer than the whole job (the machine's load changed)
-    after = f"{steps / (wall - start):.0f}" if wall > start else "n/a"
+    after = f"{steps / (wall - start_t):.0f}" if wall > start_t else "n/a"
     return (
-        f"{engine:6s} {w:7d} {len(best['workers']):6d}  {wall:6.2f}  {start:6.2f}  {eps / wall:6.1f}  "
+        f"{engine:6s} {w:7d} {len(best['workers']):6d}  {wall:6.2f}  {start_t:8.2f}  {start0:8.2f}  {eps / wall:6.1f}  "
         f"{steps / wall:8.0f}  {after:>14s}  {io_s:5.2f}  {t_s:5.2f}  "
         f"{bound:6.2f}  {wall / bound:10.2f}  {best['peak_rss_kb'] / 1024:10.0f}"
     )
@@ -279,9 +295,11 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(data, ignore_errors=True)
             paths = make_recordings(data, args.episodes, args.frames, args.size)
             print(f"generated {len(paths)} recordings in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-        one = tmp / "one"
-        one.mkdir()
-        shutil.copy(paths[0], one / paths[0].name)
+        one_t, one0 = tmp / "one_t", tmp / "one0"
+        for need, one in ((True, one_t), (False, one0)):
+            first = _first(paths, args.seed, dict(Pipeline().goal.mix), need)
+            one.mkdir()
+            shutil.copy(first, one / first.name)
         mb = sum(p.stat().st_size for p in paths) / 1e6
         goals = goal_frames(paths, args.seed, dict(Pipeline().goal.mix), args.batch_size)
         print(
@@ -290,16 +308,24 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.threads} threads/worker; precision {args.precision}; "
             f"{args.episodes_per_shard} episodes/shard, {args.batch_size} per part"
         )
-        print("engine workers procs  wall_s start_s  ep/s  frames/s  frames/s>start  io_s   T_s  "
+        print("engine workers procs  wall_s  startT_s  start0_s  ep/s  frames/s  frames/s>start  io_s   T_s  "
               "bound_s  wall/bound  rss/worker_MB")  # fmt: skip
+        walls: dict[tuple[str, int], float] = {}
         for engine in engines:
             for w in counts:
                 io_s = io_floor(paths, w, args.batch_size, tmp / f"io{w}")
                 t_s = translator_floor(goals, w, args.threads, args.batch_size, args.translator, args.precision)
-                start = min(relabel_run(one, tmp / "o1", w, engine, args)["wall"] for _ in range(args.repeat))
+                starts = tuple(
+                    min(relabel_run(d, tmp / "o1", w, engine, args)["wall"] for _ in range(args.repeat))
+                    for d in (one_t, one0)
+                )
                 runs = [relabel_run(data, tmp / f"out{w}", w, engine, args) for _ in range(args.repeat)]
-                print(_row(engine, w, runs, start, io_s, t_s), flush=True)
+                walls[engine, w] = min(r["wall"] for r in runs)
+                print(_row(engine, w, runs, starts, io_s, t_s), flush=True)  # type: ignore[arg-type]
                 shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
+        for (engine, w), wall in walls.items():
+            if w > 1 and (engine, 1) in walls:
+                print(f"# {engine}: {w} workers / 1 worker throughput = {walls[engine, 1] / wall:.2f}x")
         if args.plan:
             _planning(tmp, paths, args.plan)
         if args.big_mb:

@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--view", type=_view, default=(), metavar="X0,Y0,SIDE",
                    help="the square of the camera image the policy looks at, relative to the image "
                         "(default: all of it); e.g. a fixed camera's workspace")
+    p.add_argument("--output-stride", type=int, default=0, choices=(0, 8, 16, 32),
+                   help="EfficientNet's total stride (0: the preset's; RT-1's is 32): 16 or 8 keep a "
+                        "larger feature map for small images, at more compute")
     p.add_argument("--cache-mb", type=int, default=1024,
                    help="decoded frames kept in memory per data worker, MB (0: decode every window)")
     p.add_argument("--steps", type=int, default=1000, help="total optimizer steps of the run")
@@ -93,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device, seed=args.seed, checkpoint_every=args.checkpoint_every,
         log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
         history=args.history, chunk=args.chunk, cache_mb=args.cache_mb, state=args.state,
-        crop_scale=args.crop_scale, view=args.view,
+        crop_scale=args.crop_scale, view=args.view, output_stride=args.output_stride,
     )
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar

@@ -38,6 +38,9 @@ class PolicyConfig:
     view: tuple[float, float, float] = (0.0, 0.0, 1.0)
     width_mult: float = 1.2  # EfficientNet width multiplier (B3)
     depth_mult: float = 1.4  # EfficientNet depth multiplier (B3)
+    # EfficientNet's total stride (RT-1: 32). 16 or 8 keep the later stages at a higher
+    # resolution, so a small image still gives TokenLearner a map to pick places from.
+    output_stride: int = 32
     history: int = 6  # D, frames per window
     tokens_per_frame: int = 8  # TokenLearner output tokens per frame
     d_model: int = 512
@@ -76,6 +79,8 @@ class PolicyConfig:
                     "chunk"):
             if getattr(self, key) < 1:
                 _fail(key, getattr(self, key), "must be at least 1")
+        if self.output_stride not in (8, 16, 32):
+            _fail("output_stride", self.output_stride, "must be 8, 16 or 32")
         if self.d_model % self.heads:
             _fail("d_model", self.d_model, f"must be divisible by heads = {self.heads}")
         if self.action_dim < 0:

@@ -50,12 +50,21 @@ class BlockSpec:
     stride: int
 
 
-def block_specs(width_mult: float, depth_mult: float) -> list[BlockSpec]:
-    """Every MBConv block of the scaled network, in order."""
+OUTPUT_STRIDES = (8, 16, 32)
+
+
+def block_specs(width_mult: float, depth_mult: float, output_stride: int = 32) -> list[BlockSpec]:
+    """Every MBConv block of the scaled network, in order. With ``output_stride`` < 32 the
+    stride-2 blocks past it keep the resolution (stride 1), so a small input still leaves a
+    feature map with room for where things are: 64 px at 32 is 2 x 2, at 16 it is 4 x 4."""
     specs = []
     channels = round_channels(STEM_CHANNELS, width_mult)
+    total = 2  # the stem's
     for expand, kernel, stride, out, repeats in B0_STAGES:
         out_channels = round_channels(out, width_mult)
+        if stride == 2 and total >= output_stride:
+            stride = 1
+        total *= stride
         for i in range(round_repeats(repeats, depth_mult)):
             specs.append(BlockSpec(channels, out_channels, expand, kernel, stride if i == 0 else 1))
             channels = out_channels
@@ -118,12 +127,15 @@ class FiLM(nn.Module):
 
 
 class EfficientNet(nn.Module):
-    """``forward(x (N, in_channels, H, W), cond (N, film_dim) | None) -> (N, out_channels, H/32, W/32)``."""
+    """``forward(x (N, in_channels, H, W), cond (N, film_dim) | None) -> (N, out_channels, H/s, W/s)``,
+    s = ``output_stride`` (32: the paper's network)."""
 
     def __init__(self, width_mult: float, depth_mult: float, in_channels: int = 3,
-                 film_dim: int | None = None, act: type[nn.Module] = nn.SiLU) -> None:
+                 film_dim: int | None = None, act: type[nn.Module] = nn.SiLU, output_stride: int = 32) -> None:
         super().__init__()
-        specs = block_specs(width_mult, depth_mult)
+        if output_stride not in OUTPUT_STRIDES:
+            raise ValueError(f"output_stride {output_stride} must be one of {OUTPUT_STRIDES}")
+        specs = block_specs(width_mult, depth_mult, output_stride)
         self.stem = conv_bn_act(in_channels, specs[0].in_channels, 3, 2, act=act)
         self.blocks = nn.ModuleList(MBConv(spec, act) for spec in specs)
         self.films = (

@@ -47,7 +47,7 @@ class PolicyNetwork(nn.Module):
         )
         self.efficientnet = EfficientNet(
             cfg.width_mult, cfg.depth_mult, cfg.stem_channels,
-            film_dim=cfg.instruction_dim if language else None,
+            film_dim=cfg.instruction_dim if language else None, output_stride=cfg.output_stride,
         )
         self.to_tokens = nn.Conv2d(self.efficientnet.out_channels, cfg.d_model, 1)
         self.token_learner = TokenLearner(cfg.d_model, cfg.tokens_per_frame)

@@ -86,6 +86,7 @@ class TrainConfig:
     state: bool = False  # feed the shards' state vectors (proprioception) to the policy
     crop_scale: float = 0.0  # RT-1's random crop side (0: the preset's, 0.95; 1: no crop)
     view: tuple[float, ...] = ()  # (x0, y0, side) of the image the policy sees (empty: the preset's)
+    output_stride: int = 0  # EfficientNet's total stride (0: the preset's)
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -274,7 +275,8 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
                                            action_dim=tokenizer.dim, state_mean=tuple(mean),
                                            state_std=tuple(std),
                                            crop_scale=cfg.crop_scale or PRESETS[cfg.preset].crop_scale,
-                                           view=tuple(cfg.view) or PRESETS[cfg.preset].view))
+                                           view=tuple(cfg.view) or PRESETS[cfg.preset].view,
+                                           output_stride=cfg.output_stride or PRESETS[cfg.preset].output_stride))
     return network, tokenizer
 
 

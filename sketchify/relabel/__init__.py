@@ -17,31 +17,51 @@ How the work is cut, and why the bytes do not depend on it (docs/design.md, "Rel
   an output.
 """
 
-from sketchify.relabel.config import RelabelConfig, parse_mix, worker_count
-from sketchify.relabel.errors import RelabelError
-from sketchify.relabel.job import RelabelSummary, relabel
-from sketchify.relabel.plan import (
-    PartPlan,
-    RecordingPlan,
-    ShardPlan,
-    episode_key,
-    find_inputs,
-    make_plan,
-    plan_shards,
-)
+from __future__ import annotations
 
-__all__ = [
-    "PartPlan",
-    "RecordingPlan",
-    "RelabelConfig",
-    "RelabelError",
-    "RelabelSummary",
-    "ShardPlan",
-    "episode_key",
-    "find_inputs",
-    "make_plan",
-    "parse_mix",
-    "plan_shards",
-    "relabel",
-    "worker_count",
-]
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sketchify.relabel.config import RelabelConfig
+    from sketchify.relabel.job import RelabelSummary
+
+# Imported on first use (PEP 562), so that ``relabel`` can start the workers' forkserver before
+# the readers, numpy and OpenCV are imported here (engines/forkserver.py).
+_EXPORTS = {
+    "PartPlan": "sketchify.relabel.plan",
+    "RecordingPlan": "sketchify.relabel.plan",
+    "RelabelConfig": "sketchify.relabel.config",
+    "RelabelError": "sketchify.relabel.errors",
+    "RelabelSummary": "sketchify.relabel.job",
+    "ShardPlan": "sketchify.relabel.plan",
+    "episode_key": "sketchify.relabel.plan",
+    "find_inputs": "sketchify.relabel.plan",
+    "make_plan": "sketchify.relabel.plan",
+    "parse_mix": "sketchify.relabel.config",
+    "plan_shards": "sketchify.relabel.plan",
+    "worker_count": "sketchify.relabel.config",
+}
+
+__all__ = sorted([*_EXPORTS, "relabel"])
+
+
+def relabel(config: RelabelConfig) -> RelabelSummary:
+    """Run the whole job (``job.relabel``), the workers' forkserver started first."""
+    from sketchify.relabel.engines import forkserver
+
+    started = forkserver.prestart(config)
+    from sketchify.relabel.job import relabel as run
+
+    try:
+        return run(config)
+    except BaseException:
+        if started:
+            forkserver.stop()  # it may still be importing torch
+        raise
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'sketchify.relabel' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

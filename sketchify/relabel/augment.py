@@ -34,6 +34,7 @@ import numpy as np
 
 from sketchify.errors import SketchifyError
 from sketchify.pipeline import GOAL_KINDS, AugmentConfig, GoalConfig
+from sketchify.relabel.config import TRANSLATOR_KINDS
 
 WHITE = 255
 # A stroke thinner than the erosion kernel would vanish; it is kept at this fraction of its ink
@@ -96,7 +97,7 @@ def needs_translator(kind: str) -> bool:
     """Whether the kind is built from T(goal)."""
     if kind not in GOAL_KINDS:
         raise AugmentError(f"unknown goal kind {kind!r} (known: {', '.join(GOAL_KINDS)})")
-    return kind in ("line", "color")
+    return kind in TRANSLATOR_KINDS
 
 
 def draw_params(seed: int, episode_id: str, kind: str, cfg: AugmentConfig) -> dict[str, Any]:

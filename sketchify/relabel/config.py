@@ -13,6 +13,7 @@ from sketchify.translate.precisions import PRECISIONS
 log = logging.getLogger("sketchify")
 
 ENGINES = ("local", "ray")
+TRANSLATOR_KINDS = ("line", "color")  # goal kinds built from T(goal) (augment.needs_translator)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,11 @@ class RelabelConfig:
             raise RelabelError(f"engine {self.engine!r}: must be one of {', '.join(ENGINES)}")
         if self.address is not None and self.engine != "ray":
             raise RelabelError("--address is for --engine ray")
+
+    @property
+    def needs_translator(self) -> bool:
+        """Whether any goal kind the mix can draw is built from T."""
+        return any(k in TRANSLATOR_KINDS and p > 0 for k, p in self.pipeline.goal.mix.items())
 
     @property
     def shard_size(self) -> int:

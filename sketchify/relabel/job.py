@@ -22,6 +22,7 @@ from sketchify.relabel.config import RelabelConfig, worker_count
 from sketchify.relabel.engines import Engine, make_engine
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.outdir import (
+    ManifestJournal,
     changed_recordings,
     kept_entries,
     prepare_out,
@@ -34,6 +35,7 @@ from sketchify.relabel.shard_writer import PartResult, assemble_shard
 from sketchify.relabel.worker import TranslatorInfo, TranslatorSpec, WorkerSettings
 from sketchify.shards.manifest import (
     BUNDLED_TRANSLATOR,
+    MANIFEST_NAME,
     MANIFEST_VERSION,
     input_entry,
     write_failures,
@@ -67,9 +69,7 @@ class RelabelSummary:
 
 
 def translator_spec(config: RelabelConfig) -> TranslatorSpec | None:
-    from sketchify.relabel.augment import needs_translator
-
-    if not any(needs_translator(k) for k, p in config.pipeline.goal.mix.items() if p > 0):
+    if not config.needs_translator:
         return None
     return TranslatorSpec(config.translator, config.precision, config.batch_size, config.threads)
 
@@ -91,6 +91,8 @@ def relabel(config: RelabelConfig) -> RelabelSummary:
     try:
         shards = make_plan(recordings, config.pipeline, config.shard_size, config.batch_size)
         inputs = _inputs(shards)
+        if not (out / MANIFEST_NAME).exists():  # a fresh run: every part is to do
+            engine.read_ahead(config.pipeline, [p for s in shards for p in s.parts])
         info = engine.describe()
         return _run(config, engine, shards, inputs, info, started)
     finally:
@@ -122,7 +124,8 @@ def _run(
     kept = kept_entries(out, old, shards, changed)
     remove_unlisted(out, keep=set(kept))
     manifest["shards"] = [kept[s.name] for s in shards if s.name in kept]
-    write_manifest(out, manifest)
+    journal = ManifestJournal(out)
+    journal.write(manifest)  # validated once, when complete (_finish)
     todo = [s for s in shards if s.name not in kept]
     if kept:
         log.info("resuming: %d of %d shards verified, %d to do", len(kept), len(shards), len(todo))
@@ -133,7 +136,7 @@ def _run(
         for entry in _shards(engine, settings, todo, bar, ran):
             entries[entry["name"]] = entry
             manifest["shards"] = [entries[s.name] for s in shards if s.name in entries]
-            write_manifest(out, manifest)
+            journal.write(manifest)
     except BaseException:
         engine.close()  # stop the workers before their temp files go
         remove_temps(out)

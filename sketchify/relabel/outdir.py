@@ -13,18 +13,20 @@ is byte-identical to an uninterrupted run.
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from sketchify.atomic import TMP_SUFFIX, fsync_dir
+from sketchify.atomic import TMP_SUFFIX, atomic_write_bytes, fsync_dir
 from sketchify.errors import SketchifyError
 from sketchify.relabel.config import RelabelConfig
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import ShardPlan
 from sketchify.relabel.shard_writer import is_part
+from sketchify.shards import ShardError
 from sketchify.shards.manifest import FAILURES_NAME, MANIFEST_NAME, read_manifest
 from sketchify.shards.writer import sha256_file
 
@@ -162,3 +164,57 @@ def remove_temps(out: Path) -> None:
             if p.name.endswith(TMP_SUFFIX) and is_ours(p.name):
                 with contextlib.suppress(OSError):
                     p.unlink()
+
+
+_SHARDS = "\0shards\0"  # stands for the shard list while the rest is encoded (JSON: "\u0000...")
+
+
+class ManifestJournal:
+    """Rewrites ``manifest.json`` after each shard with exactly ``encode_manifest``'s bytes, but
+    encodes each shard's entry once. Validating and re-encoding the whole manifest per shard
+    (``write_manifest``) is quadratic in the shard count, and was most of the main process's
+    CPU in a two-worker run, on the cores the workers need. The job validates the complete
+    manifest (``write_manifest``); what it journals before is built by the same code."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / MANIFEST_NAME
+        self._encoded: dict[str, tuple[Mapping[str, Any], str]] = {}
+        self._head: tuple[dict[str, Any], str, str] | None = None
+
+    def write(self, manifest: Mapping[str, Any]) -> None:
+        try:
+            atomic_write_bytes(self.path, self.encode(manifest))
+        except OSError as err:
+            raise ShardError(f"{self.path}: cannot write manifest: {err}") from err
+
+    def encode(self, manifest: Mapping[str, Any]) -> bytes:
+        """``encode_manifest(manifest)``: with ``indent=1`` the list under the top-level key
+        "shards" holds its items at depth 2, each encoded as alone with every line indented by
+        two more spaces (JSON strings hold no raw newline)."""
+        head, tail = self._around(manifest)
+        items = [self._entry(e) for e in manifest["shards"]]
+        body = "[\n  " + ",\n  ".join(items) + "\n ]" if items else "[]"
+        return (head + body + tail + "\n").encode()
+
+    def _around(self, manifest: Mapping[str, Any]) -> tuple[str, str]:
+        """The text before and after the shard list, encoded again only when a top-level value
+        is another object (the job replaces values, never changes them in place)."""
+        rest = {k: v for k, v in manifest.items() if k != "shards"}
+        cached = self._head
+        if cached is None or cached[0].keys() != rest.keys() or any(cached[0][k] is not v for k, v in rest.items()):
+            head, sep, tail = _dumps({**rest, "shards": _SHARDS}).partition(_dumps(_SHARDS))
+            assert sep, "the placeholder is in the encoded manifest"
+            cached = self._head = (rest, head, tail)
+        return cached[1], cached[2]
+
+    def _entry(self, entry: Mapping[str, Any]) -> str:
+        cached = self._encoded.get(entry["name"])
+        if cached is None or cached[0] is not entry:  # entries are never changed once made
+            cached = (entry, _dumps(entry).replace("\n", "\n  "))
+            self._encoded[entry["name"]] = cached
+        return cached[1]
+
+
+def _dumps(value: Any) -> str:
+    # encode_manifest's settings
+    return json.dumps(value, indent=1, sort_keys=True, ensure_ascii=False, allow_nan=False)

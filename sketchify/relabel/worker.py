@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import pickle
 import socket
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from sketchify.episodes.model import Episode
 from sketchify.errors import SketchifyError
 from sketchify.pipeline import Pipeline
+from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import PartPlan, RecordingPlan, episode_key
 from sketchify.relabel.samples import Failure, GoalFrame, goal_frame, sample_head
 from sketchify.relabel.shard_writer import PartResult, PartWriter, part_name
@@ -24,6 +26,9 @@ from sketchify.shards import shard_name
 
 if TYPE_CHECKING:
     from sketchify.translate import Translator
+
+# translate.translator.DEFAULT_CHECKPOINT, named without importing torch
+BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "translate" / "weights" / "default.safetensors"
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,32 @@ def load_translator(spec: TranslatorSpec) -> Translator:
     return t
 
 
+def header_info(spec: TranslatorSpec) -> TranslatorInfo | None:
+    """What ``describe_translator`` says, from the checkpoint's safetensors header alone: no
+    torch, no weights (None where only loading T can tell: legacy files, bare weights, a header
+    T would refuse). A job run in-process then imports torch only if one of its goals needs T."""
+    from sketchify.shards.writer import sha256_file
+    from sketchify.translate.configs import GeneratorConfig, describe_checkpoint
+    from sketchify.translate.precisions import resolve_translator_precision
+
+    path = Path(spec.path) if spec.path is not None else BUNDLED_CHECKPOINT
+    config = describe_checkpoint(path) if path.is_file() else None
+    if config is None:
+        return None
+    generator = GeneratorConfig.from_dict(config["generator"])
+    size = config["preprocess"]["load_size"]
+    if generator.input_nc != 3 or (generator.arch.startswith("unet") and size % 2**generator.num_downs):
+        return None  # Translator refuses it: let the load say why
+    try:
+        precision = resolve_translator_precision(spec.precision, spec.device)
+    except ValueError:
+        return None
+    config["inference"] = {"precision": precision, "device": spec.device}
+    from sketchify.relabel.samples import jsonable
+
+    return TranslatorInfo(sha256_file(path), precision, jsonable(config))
+
+
 def describe_translator(spec: TranslatorSpec | None) -> TranslatorInfo:
     """Load T here (a bad checkpoint fails before any work) and say what it is."""
     if spec is None:
@@ -90,23 +121,28 @@ def describe_translator(spec: TranslatorSpec | None) -> TranslatorInfo:
     return TranslatorInfo(t.sha256, t.precision, jsonable(dict(t.config or {})))
 
 
-def run_part(settings: WorkerSettings, part: PartPlan) -> PartResult:
+def run_part(settings: WorkerSettings, part: PartPlan, read_ahead: str | None = None) -> PartResult:
     """Read the part's recordings, make every goal, write the part's tar fragment.
 
     Episodes go through T in batches of ``batch_size`` at fixed places in plan order, so the
-    batches too are the same on every run, on every engine.
+    batches too are the same on every run, on every engine. ``read_ahead``: a file of
+    ``read_part``'s, the part already read (by the local engine's main process while the
+    workers started); it is used up.
     """
     out = Path(settings.out)
     shard = out / shard_name(part.shard)
     failures: list[Failure] = []
     batch = settings.translator.batch_size if settings.translator is not None else 8
     pending: list[tuple[RecordingPlan, Episode]] = []
+    if read_ahead is not None:
+        episodes = _replay(part, read_ahead, failures)
+    else:
+        episodes = ((rec, ep) for rec in part.recordings for ep in read_episodes(rec, settings.pipeline, failures))
     with PartWriter(out / part_name(shard.name, part.index), shard) as writer:
-        for rec in part.recordings:
-            for ep in read_episodes(rec, settings.pipeline, failures):
-                pending.append((rec, ep))
-                if len(pending) == batch:
-                    _write_batch(settings, pending, writer, failures)
+        for rec, ep in episodes:
+            pending.append((rec, ep))
+            if len(pending) == batch:
+                _write_batch(settings, pending, writer, failures)
         _write_batch(settings, pending, writer, failures)
     return PartResult(
         shard=part.shard,
@@ -118,6 +154,36 @@ def run_part(settings: WorkerSettings, part: PartPlan) -> PartResult:
         host=socket.gethostname(),
         peak_rss_kb=_peak_rss_kb(),
     )
+
+
+# A part read ahead: its episodes (recording index, episode) and read failures, in the order
+# the reader gave them, so that replaying it appends failures exactly where reading would.
+ReadEvent = tuple[int, Episode] | Failure
+
+
+def read_part(part: PartPlan, pipeline: Pipeline) -> list[ReadEvent]:
+    """What ``run_part`` reads for ``part``, frames in memory (for small recordings only)."""
+    events: list[ReadEvent] = []
+    failures: list[Failure] = []
+    for k, rec in enumerate(part.recordings):
+        for ep in read_episodes(rec, pipeline, failures, spill=False):
+            events.extend(failures)  # those met before this episode was yielded
+            failures.clear()
+            events.append((k, ep))
+        events.extend(failures)
+        failures.clear()
+    return events
+
+
+def _replay(part: PartPlan, path: str, failures: list[Failure]) -> Iterator[tuple[RecordingPlan, Episode]]:
+    with open(path, "rb") as f:
+        events: list[ReadEvent] = pickle.load(f)  # written by this job's main process
+    os.unlink(path)
+    for event in events:
+        if isinstance(event, Failure):
+            failures.append(event)
+        else:
+            yield part.recordings[event[0]], event[1]
 
 
 def _peak_rss_kb() -> int:
@@ -156,7 +222,10 @@ def _write_batch(
     sketches = {}
     if wanted:
         assert settings.translator is not None, "a goal needs T but the job loaded none"
-        lines = load_translator(settings.translator).translate([g.rgb for g in wanted])
+        t = load_translator(settings.translator)
+        if t.sha256 != settings.translator_sha256:  # described from its header, loaded later
+            raise RelabelError(f"{t.checkpoint.path}: translator changed while relabelling; rerun")
+        lines = t.translate([g.rgb for g in wanted])
         sketches = {g.key: s for g, s in zip(wanted, lines, strict=True)}  # (H, W) uint8
     for g in goals:
         try:
@@ -169,7 +238,7 @@ def _write_batch(
 
 
 def read_episodes(
-    rec: RecordingPlan, pipeline: Pipeline, failures: list[Failure]
+    rec: RecordingPlan, pipeline: Pipeline, failures: list[Failure], spill: bool = True
 ) -> Iterator[Episode]:
     """The recording's episodes, as the reader yields them (a LeRobot dataset streams its
     many episodes); a bad recording, or a bad episode of a split recording or a dataset,
@@ -188,6 +257,6 @@ def read_episodes(
         else:
             # frames wait in a temporary file, not in memory: a long recording does not grow
             # the worker (docs/relabel.md, "Memory")
-            yield from open_episodes([Path(rec.path)], pipeline, on_error=on_error, spill_frames=True)
+            yield from open_episodes([Path(rec.path)], pipeline, on_error=on_error, spill_frames=spill)
     except Exception as err:  # a library error the reader did not wrap: still one bad input
         failures.append(Failure.of(rec.path, None, err))

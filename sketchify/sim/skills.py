@@ -33,6 +33,7 @@ ACTION_NAMES = (
 )
 MAX_STEPS = 100  # 20 s at 5 Hz: an expert that has not finished by then has failed
 NEAR_M = 0.08
+REFERENCE_STILL_M = 0.05  # move_near: how far the reference may be pushed and still count
 UPRIGHT_DEG = 15.0
 KNOCKED_DEG = 45.0
 OPEN_M = 0.12
@@ -91,7 +92,10 @@ def success(scene: Scene, world: World) -> bool:
     if task == "move_near":
         ref = world.objects[scene.reference]
         a, b = world.object_pose(obj)[0], world.object_pose(ref)[0]
-        return bool(np.hypot(*(a - b)[:2]) < NEAR_M and _on_counter(world, obj))
+        # "Move X near Y" is not done by carrying Y to X: Y must stay (about) where it was.
+        start = scene.placements[scene.reference]
+        stayed = np.hypot(b[0] - start.x, b[1] - start.y) < REFERENCE_STILL_M
+        return bool(np.hypot(*(a - b)[:2]) < NEAR_M and stayed and _on_counter(world, obj))
     if task == "knock_over":
         return _tilt(world, obj) > KNOCKED_DEG
     if task == "place_upright":

@@ -13,8 +13,12 @@ makes grasps as dependable as a real parallel gripper on these objects.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import tempfile
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +120,29 @@ def _shape(client: int, item: Item) -> tuple[int, int]:
     return col, vis
 
 
+@cache
+def panda_urdf() -> Path:
+    """pybullet_data's Panda with its collision meshes drawn in place of the visual ones.
+
+    The visual meshes hold ~20x the triangles (10 MB of OBJ) and TinyRenderer's cost is the
+    triangles: they made rendering 85% of a frame and loading 0.35 s a world. The collision
+    meshes are the same shape, simplified; physics is unchanged (it always used them). The file
+    is derived from the installed package at run time, keyed by its hash, written atomically.
+    """
+    root = Path(pybullet_data.getDataPath()) / "franka_panda"
+    text = (root / "panda.urdf").read_text()
+    text = text.replace("package://meshes/visual/", "package://meshes/collision/")
+    text = text.replace("package://meshes/", f"{(root / 'meshes').as_posix()}/")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / f"sketchify-panda-{digest}.urdf"
+    if not path.exists():
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path
+
+
 class World:
     """One PyBullet DIRECT connection holding a scene. Use as a context manager."""
 
@@ -134,7 +161,7 @@ class World:
         self._grasp_window = 0
         self._build_static()
         self.robot = p.loadURDF(
-            str(Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"),
+            str(panda_urdf()),
             basePosition=(0, 0, 0), useFixedBase=True, physicsClientId=c,
         )
         for j in FINGER_JOINTS:

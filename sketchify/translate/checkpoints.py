@@ -28,13 +28,14 @@ import os
 import re
 import tempfile
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from sketchify.translate.configs import PreprocessConfig  # torch-free; re-exported
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import (
     GENERATORS,
@@ -44,44 +45,6 @@ from sketchify.translate.generators import (
 )
 
 FORMAT_VERSION = "1"
-RESIZES = ("bicubic", "bicubic-pillow12")
-
-
-@dataclass(frozen=True)
-class PreprocessConfig:
-    """How an image becomes the generator's input, and its output an image again.
-
-    ``bicubic`` is PIL's ``Image.BICUBIC`` (a = -0.5, support widened when shrinking), which
-    PhotoSketch uses both ways; sketchify reimplements it bit for bit (``resample.py``), as
-    Pillow >= 13 runs it. ``bicubic-pillow12`` is the same filter with Pillow 4-12's pass order
-    (always horizontal first; PhotoSketch pins Pillow 5.0.0); the two differ only where height
-    shrinks by more than twice as many pixels as width.
-    """
-
-    load_size: int = 256
-    resize: str = "bicubic"
-
-    def __post_init__(self) -> None:
-        if (
-            not isinstance(self.load_size, int)
-            or isinstance(self.load_size, bool)
-            or self.load_size < 8
-        ):
-            raise TranslatorError(
-                f"preprocess load_size must be an integer >= 8, not {self.load_size!r}"
-            )
-        if self.resize not in RESIZES:
-            raise TranslatorError(
-                f"preprocess resize must be one of {RESIZES}, not {self.resize!r}"
-            )
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> PreprocessConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise TranslatorError(f"unknown preprocess key {unknown[0]!r}")
-        return cls(**data)
 
 
 @dataclass(frozen=True)

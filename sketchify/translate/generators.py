@@ -17,17 +17,15 @@ per-image semantics is ``translator.py``'s job.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
-from typing import Any
 
 import torch
 from torch import nn
 
+# torch-free (a checkpoint's header is read without torch); re-exported here
+from sketchify.translate.configs import NORMS, RESNET_BLOCKS, UNET_DOWNS, GeneratorConfig
 from sketchify.translate.errors import TranslatorError
 
 NormLayer = Callable[[int], nn.Module]
-
-NORMS = ("batch", "instance", "none")
 
 
 def norm_layer(norm: str) -> NormLayer:
@@ -48,56 +46,6 @@ def norm_layer(norm: str) -> NormLayer:
 def conv_bias(norm: str) -> bool:
     """Whether convs before a norm carry a bias: pix2pix gives them one only before InstanceNorm."""
     return norm == "instance"
-
-
-@dataclass(frozen=True)
-class GeneratorConfig:
-    """What ``build_generator`` needs; stored in every translator checkpoint."""
-
-    arch: str = "resnet_9blocks"
-    ngf: int = 64
-    norm: str = "batch"
-    input_nc: int = 3
-    output_nc: int = 1
-    use_dropout: bool = False
-
-    def __post_init__(self) -> None:
-        if self.arch not in GENERATORS:
-            raise TranslatorError(
-                f"generator arch must be one of {', '.join(GENERATORS)}, not {self.arch!r}"
-            )
-        if self.norm not in NORMS:
-            raise TranslatorError(
-                f"generator norm must be one of {', '.join(NORMS)}, not {self.norm!r}"
-            )
-        for name in ("ngf", "input_nc", "output_nc"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise TranslatorError(f"generator {name} must be a positive integer, not {value!r}")
-        if not isinstance(self.use_dropout, bool):
-            raise TranslatorError(
-                f"generator use_dropout must be true or false, not {self.use_dropout!r}"
-            )
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
-        """Strict: an unknown key is an error, quoted."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise TranslatorError(f"unknown generator config key {unknown[0]!r}")
-        return cls(**data)
-
-    @property
-    def n_blocks(self) -> int:
-        return RESNET_BLOCKS[self.arch]
-
-    @property
-    def num_downs(self) -> int:
-        return UNET_DOWNS[self.arch]
 
 
 class ResnetBlock(nn.Module):
@@ -248,10 +196,6 @@ class UnetGenerator(nn.Module):
         return self.model(x)
 
 
-RESNET_BLOCKS = {"resnet_9blocks": 9, "resnet_6blocks": 6}
-UNET_DOWNS = {"unet_256": 8, "unet_128": 7}
-
-
 def _resnet(cfg: GeneratorConfig) -> nn.Module:
     return ResnetGenerator(
         cfg.input_nc, cfg.output_nc, cfg.ngf, cfg.norm, cfg.use_dropout, RESNET_BLOCKS[cfg.arch]
@@ -271,6 +215,7 @@ GENERATORS: dict[str, Callable[[GeneratorConfig], nn.Module]] = {
     "unet_256": _unet,
     "unet_128": _unet,
 }
+assert set(GENERATORS) == set(RESNET_BLOCKS) | set(UNET_DOWNS), "configs.py names every arch"
 
 
 def build_generator(cfg: GeneratorConfig) -> nn.Module:

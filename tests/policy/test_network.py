@@ -28,6 +28,18 @@ def test_efficientnet_strides_by_32_and_takes_six_channels():
     assert out.shape == (2, net.out_channels, 2, 3)
 
 
+@pytest.mark.parametrize("stride, side", [(32, 2), (16, 4), (8, 8)])
+def test_output_stride_keeps_a_larger_map_with_the_same_weights(stride, side):
+    net = EfficientNet(0.25, 0.5, in_channels=6, output_stride=stride)
+    assert net(torch.randn(1, 6, 64, 64)).shape[2:] == (side, side)
+    # Only strides change, so the parameters are the paper network's, and a policy config
+    # without the key (an older checkpoint) loads as stride 32.
+    assert count_parameters(net) == count_parameters(EfficientNet(0.25, 0.5, in_channels=6))
+    assert PolicyConfig.from_dict({"goal": "sketch"}).output_stride == 32
+    with pytest.raises(PolicyError, match="output_stride = 12"):
+        PolicyConfig(output_stride=12)
+
+
 def test_film_starts_as_identity_and_conditions():
     film = FiLM(5, 4)
     x, cond = torch.randn(2, 4, 3, 3), torch.randn(2, 5)

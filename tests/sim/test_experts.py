@@ -58,3 +58,31 @@ def test_experts_command_reports_rates(capsys):
     code = main(["sim", "experts", "--tasks", "close_drawer", "--episodes", "1", "--no-render"])
     out = capsys.readouterr().out
     assert code == 0 and "close_drawer" in out and "1/1" in out and "100%" in out
+
+
+def test_move_near_is_not_done_by_carrying_the_reference():
+    import pybullet as p
+
+    from sketchify.sim.skills import success
+
+    scene = sample_scene("move_near", 3)
+    world = build_world(scene, image_size=32)
+    try:
+        target, ref = world.objects[scene.target], world.objects[scene.reference]
+
+        def put(obj, beside):
+            x, y, _ = world.object_pose(beside)[0]
+            orn = world.object_pose(obj)[1]
+            p.resetBasePositionAndOrientation(obj.uid, (x + 0.06, y, world.object_pose(obj)[0][2]),
+                                              orn.tolist(), physicsClientId=world.client)
+
+        assert not success(scene, world)
+        put(ref, target)  # the reference carried to the target: near, but not what was asked
+        assert not success(scene, world)
+        start = scene.placements[scene.reference]
+        p.resetBasePositionAndOrientation(ref.uid, (start.x, start.y, world.object_pose(ref)[0][2]),
+                                          world.object_pose(ref)[1].tolist(), physicsClientId=world.client)
+        put(target, ref)
+        assert success(scene, world)
+    finally:
+        world.close()

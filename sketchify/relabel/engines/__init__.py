@@ -1,6 +1,8 @@
 """Engines: where the parts of a plan run. One small interface, two engines.
 
 ``Engine.describe()`` loads T in a worker and says what it is (sha256, resolved precision);
+``Engine.read_ahead(pipeline, parts)`` may read parts before the workers run (local: while
+they start);
 ``Engine.run(settings, parts)`` yields one ``PartResult`` per part as parts finish, in any
 order; ``close()`` stops the workers. Engines start their workers when made, so the workers'
 start-up (imports, T) overlaps the main process's planning. The bytes never depend on the
@@ -13,17 +15,21 @@ engine: a part is a pure function of its plan entry (docs/design.md, "Relabel").
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-from sketchify.relabel.plan import PartPlan
-from sketchify.relabel.shard_writer import PartResult
-from sketchify.relabel.worker import TranslatorInfo, TranslatorSpec, WorkerSettings
+if TYPE_CHECKING:  # this package is imported before the rest (engines/forkserver.py)
+    from sketchify.pipeline import Pipeline
+    from sketchify.relabel.plan import PartPlan
+    from sketchify.relabel.shard_writer import PartResult
+    from sketchify.relabel.worker import TranslatorInfo, TranslatorSpec, WorkerSettings
 
 
 class Engine(Protocol):
     spec: TranslatorSpec | None  # T as the engine's workers load it (device included)
 
     def describe(self) -> TranslatorInfo: ...
+
+    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None: ...
 
     def run(self, settings: WorkerSettings, parts: Sequence[PartPlan]) -> Iterator[PartResult]: ...
 

@@ -1,8 +1,8 @@
 """The local engine: in-process with one worker, else a pool of forkserver processes.
 
-Workers come from a forkserver (a fresh process that has imported torch and the worker module
-but run nothing, so each worker starts without paying for the imports again; never a fork of a
-process that may hold torch's thread pools). Each worker loads T in its initializer, while the
+Workers come from a forkserver (``forkserver.py``: a fresh process that has imported torch and
+the worker module but run nothing, so each worker starts without paying for the imports again;
+the job starts it before it plans). Each worker loads T in its initializer, while the
 main process plans. Workers die with the main process (Linux ``PR_SET_PDEATHSIG``), so after a
 ``kill -9`` no orphan is still writing into OUT when ``--resume`` starts.
 """
@@ -11,25 +11,35 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import multiprocessing
 import os
+import pickle
 import queue as queue_mod
+import shutil
 import signal
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from sketchify.pipeline import Pipeline
+from sketchify.relabel.engines import forkserver
 from sketchify.relabel.errors import RelabelError
-from sketchify.relabel.plan import PartPlan
+from sketchify.relabel.plan import PartPlan, RecordingPlan
 from sketchify.relabel.shard_writer import PartResult
 from sketchify.relabel.worker import (
     TranslatorInfo,
     TranslatorSpec,
     WorkerSettings,
     describe_translator,
+    header_info,
     load_translator,
+    read_part,
     run_part,
 )
+
+log = logging.getLogger("sketchify")
 
 _POLL_S = 0.2
 
@@ -41,22 +51,54 @@ class LocalEngine:
         self._pool: Any = None
         self._pids: set[int] = set()
         self._queue: Any = None
-        if workers > 1:
-            ctx = _mp_context(spec is not None)
+        self._described: Any = None
+        self._read: dict[tuple[int, int], str] = {}  # parts read ahead: (shard, index) -> file
+        self._read_dir: str | None = None
+        if workers == 1:
+            forkserver.stop()  # started early for a pool this job turned out not to need
+        else:
+            ctx = forkserver.context(spec is not None)
             self._queue = ctx.SimpleQueue()
             self._pool = ctx.Pool(workers, initializer=_worker_init, initargs=(spec, self._queue))
+            # the first worker up answers (its initializer has loaded T): "the workers run"
+            self._described = self._pool.apply_async(describe_translator, (spec,))
 
     def describe(self) -> TranslatorInfo:
+        if self._pool is None:  # in-process: torch only once a goal needs T
+            return (self.spec and header_info(self.spec)) or describe_translator(self.spec)
+        return self._described.get()
+
+    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None:
+        """Until the first worker is up, read parts here, from the plan's end.
+
+        The forkserver imports torch before it forks a worker (seconds), and this process has
+        nothing else to do then: the core it runs on would idle. A worker given such a part
+        replays what was read (the same episodes and failures, in the same order) instead of
+        reading it. Only parts of small recordings: their frames wait in memory here. Once the
+        workers run, this process reads nothing (two cores: it would take a worker's)."""
         if self._pool is None:
-            return describe_translator(self.spec)
-        return self._pool.apply(describe_translator, (self.spec,))
+            return
+        for part in reversed(parts):
+            if self._described.ready():
+                break
+            if not all(_small(r) for r in part.recordings):
+                continue
+            if self._read_dir is None:
+                self._read_dir = tempfile.mkdtemp(prefix="sketchify-read-ahead-")
+            path = os.path.join(self._read_dir, f"{part.shard:06d}.{part.index:04d}.pickle")
+            events = read_part(part, pipeline)
+            with open(path, "wb") as f:
+                pickle.dump(events, f, protocol=pickle.HIGHEST_PROTOCOL)
+            self._read[part.shard, part.index] = path
+        log.debug("read %d of %d parts before the first worker ran", len(self._read), len(parts))
 
     def run(self, settings: WorkerSettings, parts: Sequence[PartPlan]) -> Iterator[PartResult]:
         if self._pool is None:
             for part in parts:
                 yield run_part(settings, part)
             return
-        pending = self._pool.imap_unordered(_task, [(settings, p) for p in parts], chunksize=1)
+        tasks = [(settings, p, self._read.get((p.shard, p.index))) for p in parts]
+        pending = self._pool.imap_unordered(_task, tasks, chunksize=1)
         for _ in parts:
             while True:
                 self._collect_pids()
@@ -72,6 +114,9 @@ class LocalEngine:
         if pool is not None:
             pool.terminate()  # kills the workers; the job removes their temp files
             pool.join()
+        if self._read_dir is not None:
+            shutil.rmtree(self._read_dir, ignore_errors=True)
+            self._read_dir = None
 
     def _collect_pids(self) -> None:
         with contextlib.suppress(OSError, EOFError, queue_mod.Empty):
@@ -92,8 +137,21 @@ class LocalEngine:
                 pass
 
 
-def _task(args: tuple[WorkerSettings, PartPlan]) -> PartResult:
+def _task(args: tuple[WorkerSettings, PartPlan, str | None]) -> PartResult:
     return run_part(*args)
+
+
+# Read ahead only recordings this small (their frames are held in memory while read).
+READ_AHEAD_MAX_BYTES = 16 << 20
+
+
+def _small(rec: RecordingPlan) -> bool:
+    """A single file of at most READ_AHEAD_MAX_BYTES (a directory -- ROS 2 bag, LeRobot -- or
+    a file gone: its worker reads it)."""
+    try:
+        return rec.episodes is None and os.path.isfile(rec.path) and os.path.getsize(rec.path) <= READ_AHEAD_MAX_BYTES
+    except OSError:
+        return False
 
 
 def _worker_init(spec: TranslatorSpec | None, pids: Any) -> None:
@@ -119,12 +177,3 @@ def _die_with_parent() -> None:
         libc.prctl(pr_set_pdeathsig, signal.SIGKILL)
         if os.getppid() == 1:  # the parent died before prctl took effect
             os._exit(1)
-
-
-def _mp_context(with_torch: bool) -> Any:
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    ctx = multiprocessing.get_context("forkserver")
-    preload = ["sketchify.relabel.worker", "sketchify.episodes", "sketchify.relabel.augment"]
-    ctx.set_forkserver_preload([*preload, "torch"] if with_torch else preload)
-    return ctx

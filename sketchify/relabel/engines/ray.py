@@ -15,6 +15,7 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from sketchify.pipeline import Pipeline
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import PartPlan
 from sketchify.relabel.shard_writer import PartResult
@@ -92,6 +93,9 @@ class RayEngine:
 
     def describe(self) -> TranslatorInfo:
         return self._get(self._describe.remote(os.getcwd(), self.spec))
+
+    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None:
+        """Nothing: tasks read their own parts, on whichever node runs them."""
 
     def run(self, settings: WorkerSettings, parts: Sequence[PartPlan]) -> Iterator[PartResult]:
         ray = self._ray

@@ -1,0 +1,151 @@
+"""The translator's configs, torch-free: what a checkpoint's header says, read without torch.
+
+``GeneratorConfig`` and ``PreprocessConfig`` live here (re-exported by ``generators`` and
+``checkpoints``) so that a process that only needs to *describe* T -- relabel's main process
+writing the manifest, a relabel job none of whose goals needs T -- reads the safetensors header
+(``read_metadata``) and never imports torch (about 3 s of CPU on a 2-core AVX2 EPYC).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from sketchify.translate.errors import TranslatorError
+
+NORMS = ("batch", "instance", "none")
+RESNET_BLOCKS = {"resnet_9blocks": 9, "resnet_6blocks": 6}
+UNET_DOWNS = {"unet_256": 8, "unet_128": 7}
+ARCHS = (*RESNET_BLOCKS, *UNET_DOWNS)  # generators.GENERATORS builds each
+RESIZES = ("bicubic", "bicubic-pillow12")
+# safetensors: an 8-byte little-endian header length, then the JSON header.
+_MAX_HEADER = 100_000_000
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """What ``build_generator`` needs; stored in every translator checkpoint."""
+
+    arch: str = "resnet_9blocks"
+    ngf: int = 64
+    norm: str = "batch"
+    input_nc: int = 3
+    output_nc: int = 1
+    use_dropout: bool = False
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHS:
+            raise TranslatorError(
+                f"generator arch must be one of {', '.join(ARCHS)}, not {self.arch!r}"
+            )
+        if self.norm not in NORMS:
+            raise TranslatorError(
+                f"generator norm must be one of {', '.join(NORMS)}, not {self.norm!r}"
+            )
+        for name in ("ngf", "input_nc", "output_nc"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise TranslatorError(f"generator {name} must be a positive integer, not {value!r}")
+        if not isinstance(self.use_dropout, bool):
+            raise TranslatorError(
+                f"generator use_dropout must be true or false, not {self.use_dropout!r}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
+        """Strict: an unknown key is an error, quoted."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise TranslatorError(f"unknown generator config key {unknown[0]!r}")
+        return cls(**data)
+
+    @property
+    def n_blocks(self) -> int:
+        return RESNET_BLOCKS[self.arch]
+
+    @property
+    def num_downs(self) -> int:
+        return UNET_DOWNS[self.arch]
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How an image becomes the generator's input, and its output an image again.
+
+    ``bicubic`` is PIL's ``Image.BICUBIC`` (a = -0.5, support widened when shrinking), which
+    PhotoSketch uses both ways; sketchify reimplements it bit for bit (``resample.py``), as
+    Pillow >= 13 runs it. ``bicubic-pillow12`` is the same filter with Pillow 4-12's pass order
+    (always horizontal first; PhotoSketch pins Pillow 5.0.0); the two differ only where height
+    shrinks by more than twice as many pixels as width.
+    """
+
+    load_size: int = 256
+    resize: str = "bicubic"
+
+    def __post_init__(self) -> None:
+        if (
+            not isinstance(self.load_size, int)
+            or isinstance(self.load_size, bool)
+            or self.load_size < 8
+        ):
+            raise TranslatorError(
+                f"preprocess load_size must be an integer >= 8, not {self.load_size!r}"
+            )
+        if self.resize not in RESIZES:
+            raise TranslatorError(
+                f"preprocess resize must be one of {RESIZES}, not {self.resize!r}"
+            )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PreprocessConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise TranslatorError(f"unknown preprocess key {unknown[0]!r}")
+        return cls(**data)
+
+
+def read_metadata(path: str | Path) -> dict[str, str] | None:
+    """A safetensors file's ``__metadata__`` (None: not a safetensors file, or unreadable; the
+    full load then says why)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+            if len(head) != 8:
+                return None
+            (n,) = struct.unpack("<Q", head)
+            if n > _MAX_HEADER:
+                return None
+            header = json.loads(fh.read(n))
+    except (OSError, ValueError):
+        return None
+    metadata = header.get("__metadata__") if isinstance(header, dict) else None
+    return metadata if isinstance(metadata, dict) else None
+
+
+def describe_checkpoint(path: str | Path) -> dict[str, Any] | None:
+    """``TranslatorCheckpoint.config()`` of one of our checkpoints, from its header alone; None
+    where only a full load can tell (legacy files, bare weights, bad metadata)."""
+    metadata = read_metadata(path)
+    if not metadata or metadata.get("kind") != "translator":
+        return None
+    try:
+        generator = GeneratorConfig.from_dict(json.loads(metadata["generator"]))
+        preprocess = PreprocessConfig.from_dict(json.loads(metadata.get("preprocess", "{}")))
+        training = json.loads(metadata.get("training", "{}"))
+    except (KeyError, ValueError, TypeError, TranslatorError):
+        return None
+    return {
+        "kind": "translator",
+        "generator": generator.to_dict(),
+        "preprocess": asdict(preprocess),
+        "training": training,
+    }
