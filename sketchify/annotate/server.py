@@ -58,7 +58,10 @@ def _static(file: str) -> bytes:
 class AnnotationServer(ThreadingHTTPServer):
     """Serves one SketchStore; ``url`` is where the page is."""
 
-    daemon_threads = True  # Ctrl+C never waits on an open browser connection
+    # Ctrl+C never waits on an open browser connection: handler threads are daemons, and closing
+    # the server does not join them (ThreadingMixIn joins even daemon threads by default).
+    daemon_threads = True
+    block_on_close = False
 
     def __init__(self, store: SketchStore, port: int = 0):
         self.store = store

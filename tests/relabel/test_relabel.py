@@ -358,7 +358,7 @@ def test_write_error_names_the_shard_and_leaves_no_half_shard(
 def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
     inp = tmp_path / "IN"
     inp.mkdir()
-    for i in range(12):
+    for i in range(24):
         write_recording(inp, f"ep{i:02d}", "mcap", seed=i, n=4)
     out = tmp_path / "out"
     proc = subprocess.Popen(
@@ -369,7 +369,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
     )  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if (out / "shard-000000.tar").exists():
+        if out.is_dir() and any(p.suffix == ".tar" for p in out.iterdir()):  # the first shard done
             break
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
