@@ -16,10 +16,17 @@ from annotate_fixtures import write_scene
 from sketchify.cli import main
 
 
+def _default_sigint() -> None:
+    # A test run started in the background (``cmd &``) inherits SIGINT ignored, and so would
+    # the server: Ctrl+C as a user sends it needs the default disposition.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(*args: str) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "sketchify", "annotate", *args], stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        preexec_fn=_default_sigint,
     )  # fmt: skip
     line = proc.stdout.readline()
     match = re.search(r"(http://127\.0\.0\.1:\d+/)", line)

@@ -365,7 +365,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
         [sys.executable, "-m", "sketchify", "relabel", str(inp), str(out), "--translator", str(tiny_translator),
          "--episodes-per-shard", "1", "--workers", "2", "--no-progress"],
         cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True,
+        text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not inherited ignored
     )  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
