@@ -27,9 +27,6 @@ from sketchify.shards import shard_name
 if TYPE_CHECKING:
     from sketchify.translate import Translator
 
-# translate.translator.DEFAULT_CHECKPOINT, named without importing torch
-BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "translate" / "weights" / "default.safetensors"
-
 
 @dataclass(frozen=True)
 class TranslatorSpec:
@@ -89,10 +86,10 @@ def header_info(spec: TranslatorSpec) -> TranslatorInfo | None:
     torch, no weights (None where only loading T can tell: legacy files, bare weights, a header
     T would refuse). A job run in-process then imports torch only if one of its goals needs T."""
     from sketchify.shards.writer import sha256_file
-    from sketchify.translate.configs import GeneratorConfig, describe_checkpoint
+    from sketchify.translate.configs import DEFAULT_CHECKPOINT, GeneratorConfig, describe_checkpoint
     from sketchify.translate.precisions import resolve_translator_precision
 
-    path = Path(spec.path) if spec.path is not None else BUNDLED_CHECKPOINT
+    path = Path(spec.path) if spec.path is not None else DEFAULT_CHECKPOINT
     config = describe_checkpoint(path) if path.is_file() else None
     if config is None:
         return None

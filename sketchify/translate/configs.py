@@ -17,6 +17,17 @@ from typing import Any
 
 from sketchify.translate.errors import TranslatorError
 
+# The translator shipped in the package (named here, where nothing imports torch).
+DEFAULT_CHECKPOINT = Path(__file__).parent / "weights" / "default.safetensors"
+
+
+def _strict(cls: Any, data: Mapping[str, Any], what: str) -> Any:
+    """``cls(**data)``, an unknown key an error that quotes it."""
+    unknown = sorted(set(data) - {f.name for f in fields(cls)})
+    if unknown:
+        raise TranslatorError(f"unknown {what} {unknown[0]!r}")
+    return cls(**data)
+
 NORMS = ("batch", "instance", "none")
 RESNET_BLOCKS = {"resnet_9blocks": 9, "resnet_6blocks": 6}
 UNET_DOWNS = {"unet_256": 8, "unet_128": 7}
@@ -61,11 +72,7 @@ class GeneratorConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
         """Strict: an unknown key is an error, quoted."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise TranslatorError(f"unknown generator config key {unknown[0]!r}")
-        return cls(**data)
+        return _strict(cls, data, "generator config key")
 
     @property
     def n_blocks(self) -> int:
@@ -106,11 +113,7 @@ class PreprocessConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PreprocessConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise TranslatorError(f"unknown preprocess key {unknown[0]!r}")
-        return cls(**data)
+        return _strict(cls, data, "preprocess key")
 
 
 def read_metadata(path: str | Path) -> dict[str, str] | None:

@@ -40,13 +40,12 @@ from torch import nn
 from torch.nn import functional as F
 
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
+from sketchify.translate.configs import DEFAULT_CHECKPOINT
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.winograd import TapConv, WinogradConv3x3
-
-DEFAULT_CHECKPOINT = Path(__file__).parent / "weights" / "default.safetensors"
 
 Step = Callable[[torch.Tensor], torch.Tensor]
 
