@@ -247,7 +247,8 @@ def test_kill_9_then_resume_is_byte_identical(six_recordings, tmp_path, tiny_tra
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         manifest = killed / "manifest.json"
-        if manifest.exists() and '"shard-000000.tar"' in manifest.read_text():
+        # Any shard done (the main process reads parts from the plan's end, so shard 0 may be last).
+        if manifest.exists() and '"shard-00000' in manifest.read_text():
             break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
