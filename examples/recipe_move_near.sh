@@ -3,20 +3,25 @@
 # (move_near), on 2 CPU cores in under 30 minutes. Usage: examples/recipe_move_near.sh OUT
 #
 # Choices (README "Closing the loop" has the figures):
-#   - DART noise in the demonstrations (--noise 0.01): the executed moves are perturbed, the
-#     recorded labels stay the expert's, so the policy sees how to get back on track;
-#   - 96 px camera frames; the `sim` preset: the tiny RT-1 at 64 px looking at the workspace's
-#     part of the fixed camera's image (view 0.2,0.2,0.75), coordinate channels, a 2-frame
-#     history, action chunks of 4 with ACT's temporal ensemble at inference (the CPU's budget);
-#   - the relabel goal mix as shipped (line, colour, Sobel, raw image), so eval's sketches and
-#     goal images are both in the training distribution.
+#   - demonstrations at 96 px with DART noise (--noise 0.01: the executed moves are perturbed,
+#     the recorded labels stay the expert's) and half of them with the hand starting anywhere
+#     over the counter (--wide-start 0.5), so the way in is shown from where a policy drifts to;
+#   - pipelines/sim-recipe.toml: goals mostly T's line sketch (what eval feeds a sketch policy),
+#     with Sobel edges and the raw image, and no geometric distortion of the goal;
+#   - the `sim` preset: the tiny RT-1 at 64 px looking at the workspace's part of the fixed
+#     camera's image, coordinate channels, a 2-frame history, action chunks of 4 with ACT's
+#     temporal ensemble; plus the robot's joint state (--state), no random crop (--crop-scale 1:
+#     with a fixed camera a pixel is then a place on the counter), and a shuffle buffer that
+#     holds every step (batches mix the whole data set, not ~10 episodes);
+#   - one single-threaded training process per core (torchrun, gloo), 32 windows a step.
 # Every knob can be overridden from the environment (EPISODES=..., STEPS=..., WORKERS=...).
 set -euo pipefail
 out="${1:?usage: $0 OUT}"
 here="$(cd "$(dirname "$0")/.." && pwd)"
-episodes="${EPISODES:-200}"
-steps="${STEPS:-2000}"
+episodes="${EPISODES:-400}"
+steps="${STEPS:-4000}"
 workers="${WORKERS:-2}"
+wide="${WIDE_START:-0.5}"
 eval_episodes="${EVAL_EPISODES:-20}"
 mkdir -p "$out"
 start=$SECONDS
@@ -24,15 +29,19 @@ stage() { echo "== $1 ($(( SECONDS - start )) s so far)" >&2; }
 
 stage "1/4 sim record: $episodes move_near demonstrations"
 sketchify sim record --task move_near --episodes "$episodes" --seed 0 --image-size 96 \
-    --noise 0.01 --workers "$workers" --format mcap --out "$out/demos"
+    --noise 0.01 --wide-start "$wide" --workers "$workers" --format mcap --out "$out/demos"
 
 stage "2/4 relabel"
-sketchify relabel "$out/demos" "$out/shards" --pipeline "$here/pipelines/sim.toml" \
+sketchify relabel "$out/demos" "$out/shards" --pipeline "$here/pipelines/sim-recipe.toml" \
     --workers "$workers" --seed 0 --overwrite
 
-stage "3/4 train-policy: the sim preset (tiny RT-1), $steps steps"
-sketchify train-policy --shards "$out/shards" --out "$out/policy" --preset sim \
-    --batch-size 32 --lr 2e-3 --steps "$steps" --checkpoint-every 500 --seed 0
+stage "3/4 train-policy: the sim preset (tiny RT-1), $steps steps on $workers data-parallel CPU ranks"
+# A network this small gains little from a second thread and a lot from a second process
+# (about 1.5x the samples per second on 2 cores).
+OMP_NUM_THREADS=1 torchrun --standalone --nproc-per-node "$workers" -m sketchify train-policy \
+    --shards "$out/shards" --out "$out/policy" --preset sim --state --crop-scale 1.0 \
+    --batch-size $(( 32 / workers )) --lr 2e-3 --shuffle-buffer 50000 --steps "$steps" \
+    --checkpoint-every 500 --seed 0
 
 stage "4/4 eval: $eval_episodes held-out move_near scenes, policy and baselines"
 code=0

@@ -35,3 +35,12 @@ def test_mix_is_normalised_in_fixed_order():
     p = pipeline_from_dict({"goal": {"mix": {"sobel": 1, "line": 3}}})
     assert list(p.goal.mix) == ["line", "sobel"]
     assert p.goal.mix["line"] == pytest.approx(0.75)
+
+
+def test_recipe_pipeline_maps_sim_recordings_as_sim_toml_does():
+    """pipelines/sim-recipe.toml differs from sim.toml in its goal only (mix, no distortion)."""
+    sim, recipe = load_pipeline(PIPELINES / "sim.toml"), load_pipeline(PIPELINES / "sim-recipe.toml")
+    for section in ("source", "actions", "language", "episodes", "output"):
+        assert getattr(recipe, section) == getattr(sim, section), section
+    assert recipe.goal.mix["line"] > sim.goal.mix["line"] and "color" not in recipe.goal.mix
+    assert recipe.augment.affine_p == recipe.augment.perspective_p == recipe.augment.stroke_p == 0.0

@@ -54,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output-stride", type=int, default=0, choices=(0, 8, 16, 32),
                    help="EfficientNet's total stride (0: the preset's; RT-1's is 32): 16 or 8 keep a "
                         "larger feature map for small images, at more compute")
+    p.add_argument("--label-sigma", type=float, default=0.0, metavar="BINS",
+                   help="HL-Gauss target std in bins for continuous action dims (0: RT-1's one-hot "
+                        "cross-entropy)")
     p.add_argument("--cache-mb", type=int, default=1024,
                    help="decoded frames kept in memory per data worker, MB (0: decode every window)")
     p.add_argument("--steps", type=int, default=1000, help="total optimizer steps of the run")
@@ -67,7 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(the same decision as translate and relabel)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
     p.add_argument("--workers", type=int, default=-1, help="DataLoader workers (-1: 0 on CPU, 4 on CUDA)")
-    p.add_argument("--shuffle-buffer", type=int, default=512, help="windows in the shuffle buffer")
+    p.add_argument("--shuffle-buffer", type=int, default=512, help="(episode, step) references in the shuffle buffer; windows are decoded after it")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights and the data order")
     p.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
     p.add_argument("--log-every", type=int, default=1, help="steps between metrics.jsonl rows")
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
         history=args.history, chunk=args.chunk, cache_mb=args.cache_mb, state=args.state,
         crop_scale=args.crop_scale, view=args.view, output_stride=args.output_stride,
+        label_sigma=args.label_sigma,
     )
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar

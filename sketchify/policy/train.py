@@ -87,6 +87,10 @@ class TrainConfig:
     crop_scale: float = 0.0  # RT-1's random crop side (0: the preset's, 0.95; 1: no crop)
     view: tuple[float, ...] = ()  # (x0, y0, side) of the image the policy sees (empty: the preset's)
     output_stride: int = 0  # EfficientNet's total stride (0: the preset's)
+    # HL-Gauss targets (Imani & White 2018; Farebrother et al. 2024): a continuous dimension's
+    # target is a Gaussian of this many bins' std around its bin instead of the bin alone, so a
+    # prediction one bin off costs less than one 100 bins off. 0: RT-1's one-hot cross-entropy.
+    label_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -106,6 +110,8 @@ class TrainConfig:
                 bad(key, "must not be negative")
         if self.image_size and self.image_size < 32:
             bad("image_size", "must be at least 32 (or 0 for the preset's)")
+        if self.label_sigma < 0:
+            bad("label_sigma", "must not be negative")
         if self.batch_size < 0 or self.lr < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             bad("batch_size" if self.batch_size < 0 else "lr", "must not be negative")
 
@@ -152,19 +158,42 @@ def step_seed(seed: int, rank: int, step: int) -> int:
 
 
 def token_loss(logits: torch.Tensor, tokens: torch.Tensor, valid: torch.Tensor,
-               future: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+               future: torch.Tensor | None = None, continuous: torch.Tensor | None = None,
+               sigma: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Cross-entropy over the action tokens of the real (not padded) steps.
 
     logits (B, D, C*A, K), tokens (B, D, C*A), valid (B, D), future (B, D, C) (which chunk steps
-    lie inside the episode; None: all) -> (loss, correct tokens, counted tokens).
+    lie inside the episode; None: all), continuous (C*A,) bool (which tokens are bins of a
+    continuous dimension, not classes) -> (loss, correct tokens, counted tokens). With
+    ``sigma`` > 0 the continuous tokens' targets are ``smoothed_targets``.
     """
-    logits, tokens = logits[valid], tokens[valid]  # (N, C*A, K), (N, C*A)
+    if continuous is None:
+        continuous = torch.zeros(tokens.shape[-1], dtype=torch.bool, device=tokens.device)
+    continuous = continuous.expand_as(tokens)
+    logits, tokens, continuous = logits[valid], tokens[valid], continuous[valid]  # (N, C*A, K), (N, C*A)
     if future is not None:
         per_token = future[valid].repeat_interleave(tokens.shape[1] // future.shape[-1], dim=1)
-        logits, tokens = logits[per_token], tokens[per_token]  # (M, K), (M,)
-    loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]).float(), tokens.flatten())
+        logits, tokens, continuous = logits[per_token], tokens[per_token], continuous[per_token]
+    flat, target = logits.reshape(-1, logits.shape[-1]).float(), tokens.flatten()
+    if sigma > 0:
+        soft = smoothed_targets(target, flat.shape[-1], sigma)
+        soft = torch.where(continuous.flatten()[:, None], soft, F.one_hot(target, flat.shape[-1]).float())
+        loss = -(soft * F.log_softmax(flat, dim=-1)).sum(-1).mean()
+    else:
+        loss = F.cross_entropy(flat, target)
     correct = (logits.argmax(-1) == tokens).sum()
     return loss, correct, torch.tensor(tokens.numel(), device=tokens.device)
+
+
+def smoothed_targets(tokens: torch.Tensor, bins: int, sigma: float) -> torch.Tensor:
+    """HL-Gauss: (N,) bin indices -> (N, bins) probabilities, the mass of a Gaussian centred on
+    each bin's centre with std ``sigma`` bins that falls in each bin (renormalised: the tails
+    beyond the first and last bins are folded back in)."""
+    edges = torch.arange(bins + 1, device=tokens.device, dtype=torch.float32)  # (K + 1,)
+    centre = tokens.float()[:, None] + 0.5
+    cdf = torch.special.ndtr((edges[None] - centre) / sigma)  # (N, K + 1)
+    mass = cdf[:, 1:] - cdf[:, :-1]
+    return mass / mass.sum(-1, keepdim=True)
 
 
 def optimizer_for(network: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.AdamW, list[str]]:
@@ -329,6 +358,12 @@ class _Run:
     metrics: MetricsLog
     batches: Iterator[dict[str, torch.Tensor]]
 
+    @property
+    def continuous(self) -> torch.Tensor:
+        """(C*A,) bool: which action tokens are bins of a continuous dimension (chunk major)."""
+        one = torch.tensor([not d for d in self.tokenizer.discrete], device=self.dist.device)
+        return one.repeat(self.network.cfg.chunk)
+
 
 def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     out = Path(cfg.out)
@@ -383,7 +418,8 @@ def train(cfg: TrainConfig, resume: bool = False,
         with autocast:
             logits = model(batch["frames"], batch.get("goal"), batch.get("instruction"),
                            batch.get("state"))  # (B, D, C*A, K)
-        loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"], batch.get("future"))
+        loss, correct, counted = token_loss(logits, batch["tokens"], batch["valid"], batch.get("future"),
+                                            run.continuous, cfg.label_sigma)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(run.network.parameters(), cfg.grad_clip)

@@ -86,16 +86,19 @@ def header_info(spec: TranslatorSpec) -> TranslatorInfo | None:
     torch, no weights (None where only loading T can tell: legacy files, bare weights, a header
     T would refuse). A job run in-process then imports torch only if one of its goals needs T."""
     from sketchify.shards.writer import sha256_file
-    from sketchify.translate.configs import DEFAULT_CHECKPOINT, GeneratorConfig, describe_checkpoint
+    from sketchify.translate.configs import (
+        DEFAULT_CHECKPOINT,
+        GeneratorConfig,
+        describe_checkpoint,
+        translatable,
+    )
     from sketchify.translate.precisions import resolve_translator_precision
 
     path = Path(spec.path) if spec.path is not None else DEFAULT_CHECKPOINT
     config = describe_checkpoint(path) if path.is_file() else None
     if config is None:
         return None
-    generator = GeneratorConfig.from_dict(config["generator"])
-    size = config["preprocess"]["load_size"]
-    if generator.input_nc != 3 or (generator.arch.startswith("unet") and size % 2**generator.num_downs):
+    if translatable(GeneratorConfig.from_dict(config["generator"]), config["preprocess"]["load_size"]):
         return None  # Translator refuses it: let the load say why
     try:
         precision = resolve_translator_precision(spec.precision, spec.device)

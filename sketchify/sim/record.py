@@ -16,6 +16,7 @@ succeeded; the file appears atomically (temporary name, fsync, rename).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -44,6 +45,11 @@ TOPICS = {
 }
 
 
+# Where a wide start puts the hand (world x, y, z of the point between the fingertips): over the
+# whole counter, at least 5 cm above the tallest catalogue item (a 17 cm bottle).
+WIDE_START = ((0.22, 0.58), (-0.42, 0.06), (0.22, 0.42))
+
+
 @dataclass(frozen=True)
 class RecordConfig:
     image_size: int = 256
@@ -52,6 +58,10 @@ class RecordConfig:
     jpeg_quality: int = 90
     noise_m: float = 0.0  # DART noise on the executed position deltas (see skills.Perturbation)
     noise_rate: float = 0.5
+    # Fraction of episodes whose hand starts anywhere in WIDE_START instead of the scene's own
+    # start: approaches from every side and height, so a policy that drifts off the demonstrated
+    # path has seen the way back to the object from there.
+    wide_start: float = 0.0
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -61,6 +71,17 @@ class RecordConfig:
         if not 1 <= self.jpeg_quality <= 100:
             raise SimError(f"jpeg quality {self.jpeg_quality}: must be 1..100")
         Perturbation(self.noise_m, self.noise_rate)  # checks the noise settings
+        if not 0.0 <= self.wide_start <= 1.0:
+            raise SimError(f"wide start {self.wide_start}: must be a fraction in [0, 1]")
+
+    def start(self, scene: Scene, seed: int) -> Scene:
+        """``scene``, or with ``wide_start`` of the seeds its hand moved to a seeded spot of
+        WIDE_START (a down-facing hand only: the drawer skills start facing the cabinet)."""
+        rng = np.random.default_rng([seed, 7])
+        if self.wide_start <= 0.0 or scene.ee_forward or rng.random() >= self.wide_start:
+            return scene
+        ee = tuple(float(rng.uniform(lo, hi)) for lo, hi in WIDE_START)
+        return dataclasses.replace(scene, ee_start=ee)
 
     def perturbation(self, seed: int) -> Perturbation | None:
         """The DART noise of the episode of ``seed`` (None without noise)."""
@@ -196,7 +217,7 @@ def record_episode(
     if out is not None and not render:
         raise SimError("a recording needs its camera frames: render must be on when writing")
     try:
-        scene = sample_scene(task, seed, distractors=config.distractors)
+        scene = config.start(sample_scene(task, seed, distractors=config.distractors), seed)
     except SceneError as err:  # one crowded seed is a skipped episode, not a stopped run
         logging.getLogger("sketchify.sim").warning("%s: %s skipped", err, task)
         return EpisodeResult(episode_name(task, seed), task, seed, False, 0, None, "", Timings())

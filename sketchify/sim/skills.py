@@ -45,6 +45,9 @@ HOME_Z = 0.48
 HOME_DOWN = (0.18, 0.03, 0.52)
 HOME_FORWARD = (0.25, 0.05, HOME_Z)
 SLOW = 0.02  # m per step for the last few cm before contact
+# move_near's approach funnel: the hand may be this many m above its pre-grasp point per m it
+# still is away from it horizontally (beyond the first cm).
+FUNNEL_SLOPE = 1.5
 
 
 # -- success predicates ------------------------------------------------------------------------
@@ -228,10 +231,17 @@ def _bottom(world: World, obj: SimObject) -> float:
 
 
 def _pick_and_place(
-    world: World, obj: SimObject, base_z: float, place: Callable[[], np.ndarray], heading: float | None = None
+    world: World, obj: SimObject, base_z: float, place: Callable[[], np.ndarray], heading: float | None = None,
+    funnel: bool = False,
 ) -> list[Waypoint]:
     """Top grasp ``obj`` (its base at ``base_z``), carry it high and set it down gently with its
     centre at ``place()`` (x, y, fixed once the carry starts) on the counter.
+
+    ``funnel``: approach the pre-grasp point (5 cm above the grasp) down a cone, descending as
+    the hand closes in, instead of going above the object first and then down. The expert's
+    action is then a smooth function of where the hand is relative to the object, with no switch
+    at an "aligned" threshold, which a policy imitating it from a camera cannot see to the cm
+    (on a counter: a drawer's walls need the straight descent).
 
     Setting down follows the held object, not the hand: the hand is steered so the object (which
     may sit a few mm off-centre in the fingers) lands on the spot, lowered slowly until the
@@ -279,7 +289,19 @@ def _pick_and_place(
         ee = world.ee_pose()[0]
         return np.array([*(place() + ee[:2] - _pos(world, obj)[:2]), top])
 
+    def pre_grasp() -> np.ndarray:
+        return at() + np.array((0, 0, 0.05))
+
+    def cone() -> np.ndarray:
+        ee, low = world.ee_pose()[0], pre_grasp()
+        away = float(np.hypot(*(ee[:2] - low[:2])))
+        return np.array([low[0], low[1], min(top, low[2] + FUNNEL_SLOPE * max(0.0, away - 0.01))])
+
     spot_up: dict[str, np.ndarray] = {}
+    approach = [Waypoint(cone, orn, -1, tol=0.01)] if funnel else [
+        Waypoint(above, orn, -1, tol=0.02),
+        Waypoint(pre_grasp, orn, -1, tol=0.01),
+    ]
 
     def lift_off() -> np.ndarray:
         if "p" not in spot_up:
@@ -287,8 +309,7 @@ def _pick_and_place(
         return spot_up["p"]
 
     return [
-        Waypoint(above, orn, -1, tol=0.02),
-        Waypoint(lambda: at() + np.array((0, 0, 0.05)), orn, -1, tol=0.01),
+        *approach,
         Waypoint(at, orn, -1, tol=0.006, speed=SLOW),
         Waypoint(at, orn, +1, until=held, wait=1, max_steps=6),
         Waypoint(lambda: _pos(world, obj) * (1, 1, 0) + (0, 0, top), orn, +1, tol=0.03),
@@ -306,7 +327,8 @@ def _plan_move_near(scene: Scene, world: World) -> list[Waypoint]:
     # Held with its fingers across the heading, a block shows its face (not its corner) to the
     # reference.
     off = np.array([math.cos(scene.direction), math.sin(scene.direction)]) * near_distance(obj.item, ref.item)
-    return _pick_and_place(world, obj, 0.0, lambda: _pos(world, ref)[:2] + off, heading=scene.direction)
+    return _pick_and_place(world, obj, 0.0, lambda: _pos(world, ref)[:2] + off, heading=scene.direction,
+                           funnel=True)
 
 
 def _plan_pick_from_drawer(scene: Scene, world: World) -> list[Waypoint]:

@@ -116,6 +116,17 @@ class PreprocessConfig:
         return _strict(cls, data, "preprocess key")
 
 
+def translatable(generator: GeneratorConfig, load_size: int) -> str | None:
+    """Why ``Translator`` cannot run this generator at this size, or None when it can. One
+    place, so the torch-free describer (relabel's header read) and the loader refuse the same."""
+    if generator.input_nc != 3:
+        return f"generator takes {generator.input_nc} channels; translate feeds RGB (3)"
+    if generator.arch.startswith("unet") and load_size % 2**generator.num_downs:
+        return (f"{generator.arch} halves its input {generator.num_downs} times; load_size "
+                f"{load_size} is not a multiple of {2**generator.num_downs}")
+    return None
+
+
 def read_metadata(path: str | Path) -> dict[str, str] | None:
     """A safetensors file's ``__metadata__`` (None: not a safetensors file, or unreadable; the
     full load then says why)."""

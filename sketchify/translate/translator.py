@@ -40,7 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
-from sketchify.translate.configs import DEFAULT_CHECKPOINT
+from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
@@ -257,17 +257,9 @@ class Translator:
     ) -> None:
         if batch_size < 1:
             raise TranslatorError(f"batch_size must be >= 1, not {batch_size}")
-        if checkpoint.generator.input_nc != 3:
-            raise TranslatorError(
-                f"{checkpoint.path}: generator takes {checkpoint.generator.input_nc} channels; "
-                "translate feeds RGB (3)"
-            )
-        g, size = checkpoint.generator, checkpoint.preprocess.load_size
-        if g.arch.startswith("unet") and size % 2**g.num_downs:
-            raise TranslatorError(
-                f"{checkpoint.path}: {g.arch} halves its input {g.num_downs} times; load_size "
-                f"{size} is not a multiple of {2**g.num_downs}"
-            )
+        refused = translatable(checkpoint.generator, checkpoint.preprocess.load_size)
+        if refused:
+            raise TranslatorError(f"{checkpoint.path}: {refused}")
         self.checkpoint = checkpoint
         self.device = torch.device(device)
         self.precision = resolve_precision(precision, self.device)

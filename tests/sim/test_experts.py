@@ -86,3 +86,29 @@ def test_move_near_is_not_done_by_carrying_the_reference():
         assert success(scene, world)
     finally:
         world.close()
+
+
+def test_move_near_approach_descends_while_it_closes_in():
+    """The approach funnel: the hand is sent below carry height while still several cm off the
+    object, instead of stopping above it and dropping (a switch a policy cannot see from the
+    camera to the cm). The old plan's first waypoint held the hand at carry height until it was
+    within 2 cm."""
+    from sketchify.sim.skills import CARRY_Z
+
+    scene = sample_scene("move_near", 1)
+    world = build_world(scene, image_size=32)
+    rows = []
+
+    def seen(t, action):
+        ee = world.ee_pose()[0]
+        obj = world.object_pose(world.objects[scene.target])[0]
+        rows.append((float(np.hypot(*(ee[:2] - obj[:2]))), float(ee[2]), float(action[2]), float(action[6])))
+
+    try:
+        assert rollout(scene, world, seen)
+    finally:
+        world.close()
+    grasp = next(i for i, r in enumerate(rows) if r[3] > 0)
+    approach = rows[:grasp]
+    assert any(away > 0.02 and z + dz < CARRY_Z - 0.005 for away, z, dz, _ in approach)
+    assert all(dz <= 1e-6 for _, _, dz, _ in approach)  # never back up on the way in
