@@ -185,10 +185,13 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
     pooled = _summary([six_recordings], two, tiny_translator, workers=2)
     assert pooled.exit_code == 0
     assert _files(one) == _files(two)
-    # The pool is capped by the core count: on one core this compares two one-worker runs.
+    # The pool is capped by the core count: on one core this compares two one-worker runs. On
+    # two, the parts went to pool processes, not this one; which of them took how many is
+    # theirs to race for (the first one up may take all three under load).
     from sketchify.relabel.config import usable_cores
 
-    assert len(pooled.workers) == min(2, usable_cores()), pooled.workers
+    assert 1 <= len(pooled.workers) <= min(2, usable_cores()), pooled.workers
+    assert (os.getpid() in {pid for _, pid in pooled.workers}) == (usable_cores() < 2), pooled.workers
     assert sorted(_files(one)) == ["failures.jsonl", "manifest.json"] + [
         f"shard-00000{i}.tar" for i in range(3)
     ]
