@@ -167,20 +167,18 @@ def token_loss(logits: torch.Tensor, tokens: torch.Tensor, valid: torch.Tensor,
     continuous dimension, not classes) -> (loss, correct tokens, counted tokens). With
     ``sigma`` > 0 the continuous tokens' targets are ``smoothed_targets``.
     """
-    if continuous is None:
-        continuous = torch.zeros(tokens.shape[-1], dtype=torch.bool, device=tokens.device)
-    continuous = continuous.expand_as(tokens)
-    logits, tokens, continuous = logits[valid], tokens[valid], continuous[valid]  # (N, C*A, K), (N, C*A)
+    keep = valid[..., None].expand_as(tokens)  # (B, D, C*A): the tokens that count
     if future is not None:
-        per_token = future[valid].repeat_interleave(tokens.shape[1] // future.shape[-1], dim=1)
-        logits, tokens, continuous = logits[per_token], tokens[per_token], continuous[per_token]
-    flat, target = logits.reshape(-1, logits.shape[-1]).float(), tokens.flatten()
-    if sigma > 0:
-        soft = smoothed_targets(target, flat.shape[-1], sigma)
-        soft = torch.where(continuous.flatten()[:, None], soft, F.one_hot(target, flat.shape[-1]).float())
+        keep = keep & future.repeat_interleave(tokens.shape[-1] // future.shape[-1], dim=-1)
+    logits, tokens = logits[keep], tokens[keep]  # (M, K), (M,)
+    flat = logits.float()
+    if sigma > 0 and continuous is not None:
+        soft = smoothed_targets(tokens, flat.shape[-1], sigma)
+        is_bin = continuous.expand_as(keep)[keep]  # (M,)
+        soft = torch.where(is_bin[:, None], soft, F.one_hot(tokens, flat.shape[-1]).float())
         loss = -(soft * F.log_softmax(flat, dim=-1)).sum(-1).mean()
     else:
-        loss = F.cross_entropy(flat, target)
+        loss = F.cross_entropy(flat, tokens)
     correct = (logits.argmax(-1) == tokens).sum()
     return loss, correct, torch.tensor(tokens.numel(), device=tokens.device)
 
@@ -357,12 +355,7 @@ class _Run:
     start: int
     metrics: MetricsLog
     batches: Iterator[dict[str, torch.Tensor]]
-
-    @property
-    def continuous(self) -> torch.Tensor:
-        """(C*A,) bool: which action tokens are bins of a continuous dimension (chunk major)."""
-        one = torch.tensor([not d for d in self.tokenizer.discrete], device=self.dist.device)
-        return one.repeat(self.network.cfg.chunk)
+    continuous: torch.Tensor  # (C*A,) bool: tokens that are bins of a continuous dim (chunk major)
 
 
 def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
@@ -389,7 +382,9 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
               "action_tokenizer": tokenizer.to_dict(), "world_size": dist_info.world_size}
     metrics = MetricsLog(out / METRICS_FILE, header, start if ckpt else None, dist_info.rank == 0)
     batches = iter(_loader(shards, tokenizer, network.cfg, cfg, dist_info, start))
-    return _Run(cfg, dist_info, network, model, optimizer, names, tokenizer, start, metrics, batches)
+    continuous = torch.tensor([not d for d in tokenizer.discrete], device=dist_info.device).repeat(network.cfg.chunk)
+    return _Run(cfg, dist_info, network, model, optimizer, names, tokenizer, start, metrics, batches,
+                continuous)
 
 
 def _finish(run: _Run) -> None:

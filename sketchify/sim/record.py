@@ -77,8 +77,10 @@ class RecordConfig:
     def start(self, scene: Scene, seed: int) -> Scene:
         """``scene``, or with ``wide_start`` of the seeds its hand moved to a seeded spot of
         WIDE_START (a down-facing hand only: the drawer skills start facing the cabinet)."""
+        if self.wide_start <= 0.0 or scene.ee_forward:
+            return scene
         rng = np.random.default_rng([seed, 7])
-        if self.wide_start <= 0.0 or scene.ee_forward or rng.random() >= self.wide_start:
+        if rng.random() >= self.wide_start:
             return scene
         ee = tuple(float(rng.uniform(lo, hi)) for lo, hi in WIDE_START)
         return dataclasses.replace(scene, ee_start=ee)

@@ -14,14 +14,15 @@ from sketchify.policy.checkpoint import load_policy_checkpoint
 
 from .conftest import token_accuracy, write_synthetic_shards
 
+# torch's launcher: on PATH, or beside this interpreter (a venv that is not activated).
+TORCHRUN = shutil.which("torchrun") or shutil.which("torchrun", path=os.path.dirname(sys.executable))
 
-@pytest.mark.skipif(shutil.which("torchrun") is None and not os.path.exists(
-    os.path.join(os.path.dirname(sys.executable), "torchrun")), reason="torchrun is not installed")
+
+@pytest.mark.skipif(TORCHRUN is None, reason="torchrun is not installed")
 def test_two_cpu_ranks_train_one_policy(tmp_path):
     shards = write_synthetic_shards(tmp_path / "shards", episodes=4, per_shard=1, size=32)
     out = tmp_path / "run"
-    torchrun = shutil.which("torchrun") or os.path.join(os.path.dirname(sys.executable), "torchrun")
-    cmd = [torchrun, "--standalone", "--nproc-per-node", "2", "-m", "sketchify", "train-policy",
+    cmd = [TORCHRUN, "--standalone", "--nproc-per-node", "2", "-m", "sketchify", "train-policy",
            "--shards", str(shards), "--out", str(out), "--preset", "tiny", "--image-size", "32",
            "--steps", "200", "--batch-size", "4", "--lr", "3e-3", "--shuffle-buffer", "64",
            "--checkpoint-every", "1000"]

@@ -34,7 +34,7 @@ def test_sigma_zero_and_classes_are_plain_cross_entropy():
     continuous = torch.tensor([True, True, False, False])
     assert torch.allclose(token_loss(logits, tokens, valid, None, continuous, 0.0)[0], plain)
     # Every dim a class: the smoothing changes nothing.
-    assert torch.allclose(token_loss(logits, tokens, valid, None, ~continuous & False, 3.0)[0], plain)
+    assert torch.allclose(token_loss(logits, tokens, valid, None, torch.zeros(4, dtype=torch.bool), 3.0)[0], plain)
     smooth = token_loss(logits, tokens, valid, None, continuous, 3.0)[0]
     assert not torch.allclose(smooth, plain)
 
