@@ -4,7 +4,8 @@
     python benchmarks/policy_bench.py --presets tiny,small,rt1 --device cuda --steps 20
 
 Per preset: parameter count; training samples/s (random batches, fp32 and bf16 autocast, the
-full step: forward, loss, backward, AdamW); inference latency per action of ``Policy.act`` (the
+full step: forward, loss, backward, AdamW), beside fp32 with the convolutions in NCHW layout (the
+baseline for the channels-last default); inference latency per action of ``Policy.act`` (the
 cached-token path) against the baseline of running the full D-frame window through the network
 each step; and the data loader's windows/s on synthetic shards at the preset's image size (0 and
 N workers), against the samples/s training consumes.
@@ -28,7 +29,7 @@ from sketchify.policy.train import token_loss
 from sketchify.shards import ShardSample, shard_name, write_shard
 
 ACTION_DIM = 11
-BATCH = {"tiny": 16, "small": 8, "rt1": 2}
+BATCH = {"tiny": 16, "sim": 16, "small": 8, "rt1": 2}
 
 
 def _timed(fn, repeats: int, warmup: int = 1) -> float:
@@ -43,9 +44,12 @@ def _timed(fn, repeats: int, warmup: int = 1) -> float:
     return float(np.median(times))
 
 
-def train_samples_per_s(preset: str, device: str, precision: str, steps: int) -> float:
+def train_samples_per_s(preset: str, device: str, precision: str, steps: int,
+                        layout: torch.memory_format = torch.channels_last) -> float:
     cfg = resolve_config(preset, action_dim=ACTION_DIM)
-    net = PolicyNetwork(cfg).to(device).train()
+    net = PolicyNetwork(cfg)
+    net.use_memory_format(layout)
+    net = net.to(device).train()
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
     b, s = BATCH[preset], cfg.image_size
     frames = torch.randint(0, 256, (b, cfg.history, s, s, 3), dtype=torch.uint8, device=device)
@@ -125,7 +129,7 @@ def loader_windows_per_s(preset: str, shards: list[Path], workers: int, windows:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--presets", default="tiny,small", help="comma-separated presets (tiny,small,rt1)")
+    p.add_argument("--presets", default="tiny,small", help="comma-separated presets (tiny,sim,small,rt1)")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where to run")
     p.add_argument("--precisions", default="fp32,bf16", help="training precisions to time")
     p.add_argument("--steps", type=int, default=3, help="timed training steps per measurement")
@@ -145,6 +149,9 @@ def main() -> None:
         for precision in args.precisions.split(","):
             train_rate[precision] = train_samples_per_s(preset, args.device, precision, args.steps)
             print(f"  training {precision}: {train_rate[precision]:.1f} samples/s (batch {BATCH[preset]})")
+        nchw = train_samples_per_s(preset, args.device, "fp32", args.steps, torch.contiguous_format)
+        print(f"  baseline layout NCHW, fp32: {nchw:.1f} samples/s "
+              f"(channels-last is {train_rate.get('fp32', nchw) / nchw:.2f}x)")
         cached, full = inference_ms(preset, args.device, args.actions)
         print(f"  inference: {cached:.1f} ms/action with cached frame tokens; "
               f"baseline full window {full:.1f} ms ({full / cached:.1f}x)")

@@ -3,16 +3,18 @@
 # (move_near), on 2 CPU cores in under 30 minutes. Usage: examples/recipe_move_near.sh OUT
 #
 # Choices (README "Closing the loop" has the figures):
-#   - demonstrations at 96 px with DART noise (--noise 0.01: the executed moves are perturbed,
+#   - demonstrations at 128 px with DART noise (--noise 0.01: the executed moves are perturbed,
 #     the recorded labels stay the expert's) and half of them with the hand starting anywhere
 #     over the counter (--wide-start 0.5), so the way in is shown from where a policy drifts to;
 #   - pipelines/sim-recipe.toml: goals mostly T's line sketch (what eval feeds a sketch policy),
 #     with Sobel edges and the raw image, and no geometric distortion of the goal;
-#   - the `sim` preset: the tiny RT-1 at 64 px looking at the workspace's part of the fixed
-#     camera's image, coordinate channels, a 2-frame history, action chunks of 4 with ACT's
-#     temporal ensemble; plus the robot's joint state (--state), no random crop (--crop-scale 1:
-#     with a fixed camera a pixel is then a place on the counter), and a shuffle buffer that
-#     holds every step (batches mix the whole data set, not ~10 episodes);
+#   - the `sim` preset: the tiny RT-1 with coordinate channels, a 2-frame history, action
+#     chunks of 4 with ACT's temporal ensemble; here at 80 px looking only at the square of the
+#     fixed camera's image where move_near's objects stand (--view 0.28,0.33,0.62: an object is
+#     then ~5 px across, not 3-4); plus the robot's joint state (--state: where the hand is,
+#     also when it leaves the view), no random crop (--crop-scale 1: with a fixed camera a pixel
+#     is then a place on the counter), and a shuffle buffer that holds every step (batches mix
+#     the whole data set, not ~10 episodes);
 #   - one single-threaded training process per core (torchrun, gloo), 32 windows a step.
 # Every knob can be overridden from the environment (EPISODES=..., STEPS=..., WORKERS=...).
 set -euo pipefail
@@ -28,7 +30,7 @@ start=$SECONDS
 stage() { echo "== $1 ($(( SECONDS - start )) s so far)" >&2; }
 
 stage "1/4 sim record: $episodes move_near demonstrations"
-sketchify sim record --task move_near --episodes "$episodes" --seed 0 --image-size 96 \
+sketchify sim record --task move_near --episodes "$episodes" --seed 0 --image-size 128 \
     --noise 0.01 --wide-start "$wide" --workers "$workers" --format mcap --out "$out/demos"
 
 stage "2/4 relabel"
@@ -40,12 +42,13 @@ stage "3/4 train-policy: the sim preset (tiny RT-1), $steps steps on $workers da
 # (about 1.5x the samples per second on 2 cores).
 OMP_NUM_THREADS=1 torchrun --standalone --nproc-per-node "$workers" -m sketchify train-policy \
     --shards "$out/shards" --out "$out/policy" --preset sim --state --crop-scale 1.0 \
+    --image-size 80 --view 0.28,0.33,0.62 \
     --batch-size $(( 32 / workers )) --lr 2e-3 --shuffle-buffer 50000 --steps "$steps" \
     --checkpoint-every 500 --seed 0
 
 stage "4/4 eval: $eval_episodes held-out move_near scenes, policy and baselines"
 code=0
 sketchify eval --policy "$out/policy/policy.safetensors" --suite h1 --skills move_near \
-    --episodes "$eval_episodes" --image-size 96 --workers "$workers" --seed 0 --out "$out/eval" || code=$?
+    --episodes "$eval_episodes" --image-size 128 --workers "$workers" --seed 0 --out "$out/eval" || code=$?
 stage "done: policy at $out/policy/policy.safetensors, report at $out/eval/report.md"
 exit "$code"

@@ -217,12 +217,23 @@ def _run_units(cfg: EvalConfig, policies: list[PolicySpec], out: Path, units: li
             on_done(len(unit.episodes))
         return results
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(min(cfg.workers, len(units)), _init_worker, (cfg, policies, str(out), t_sha)) as pool:
-        for unit_results in pool.imap_unordered(run_unit, units):
-            results += unit_results
-            on_done(len(unit_results))
+    # An executor, not multiprocessing.Pool: a worker that dies (killed, out of memory) fails
+    # the run with an error instead of leaving Pool waiting for its lost unit forever; the
+    # episodes written so far are kept for --resume.
+    with ProcessPoolExecutor(min(cfg.workers, len(units)), mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker, initargs=(cfg, policies, str(out), t_sha)) as pool:
+        futures = [pool.submit(run_unit, unit) for unit in units]
+        try:
+            for future in as_completed(futures):
+                unit_results = future.result()
+                results += unit_results
+                on_done(len(unit_results))
+        except BrokenProcessPool:
+            raise EvalError("an eval worker process died (killed, or out of memory?); "
+                            "rerun with --resume") from None
     return results
 
 

@@ -65,6 +65,14 @@ class PolicyNetwork(nn.Module):
             mask, cfg.d_model, cfg.layers, cfg.heads, cfg.ff_dim, cfg.dropout
         )
         self.head = nn.Linear(cfg.d_model, cfg.action_bins)
+        self.use_memory_format(torch.channels_last)
+
+    def use_memory_format(self, memory_format: torch.memory_format) -> None:
+        """The convolutions' layout. Channels-last (NHWC, the default) because the frames arrive
+        as (H, W, 3) pixels and oneDNN's NHWC kernels train this small EfficientNet 1.2-1.6x
+        faster on CPU than NCHW (benchmarks/policy_bench.py); only strides change, not values."""
+        self.memory_format = memory_format
+        self.to(memory_format=memory_format)
 
     def forward(self, frames: torch.Tensor, goal: torch.Tensor | None = None,
                 instruction: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
@@ -93,6 +101,7 @@ class PolicyNetwork(nn.Module):
         x = x.flatten(0, 1)  # (B*D, 6 or 3, H, W)
         if cfg.coord_channels:
             x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
+        x = x.contiguous(memory_format=self.memory_format)
         features = self.efficientnet(x, cond)  # (B*D, C, h, w)
         tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
         tokens = tokens.view(b, d, cfg.tokens_per_frame, cfg.d_model)

@@ -287,10 +287,18 @@ def record_many(
                 progress.update(1)
         return results
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
-    with mp.get_context("spawn").Pool(workers) as pool:
-        for res in pool.imap(_record_star, jobs):
-            results.append(res)
-            if progress is not None:
-                progress.update(1)
+    # An executor, not multiprocessing.Pool: a worker that dies (killed, out of memory) fails
+    # the run with an error instead of leaving Pool waiting for its lost episode forever.
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        try:
+            for res in pool.map(_record_star, jobs):
+                results.append(res)
+                if progress is not None:
+                    progress.update(1)
+        except BrokenProcessPool:
+            raise SimError(f"a sim record worker process died (killed, or out of memory?) after "
+                           f"{len(results)} of {len(jobs)} episodes") from None
     return results

@@ -43,11 +43,19 @@ def grasp_height(it: Item) -> float:
     return max(it.height * 0.5, it.height - 0.03)
 
 
+PLACE_CLEARANCE = 0.006  # m: the gap the expert leaves between the target and the reference
+
+
+def contact_distance(moved: Item, reference: Item) -> float:
+    """Centre distance at which ``moved`` touches ``reference`` (a block held face-on to it)."""
+    half = moved.size[0] if moved.kind == "block" else moved.radius
+    return half + reference.radius
+
+
 def near_distance(moved: Item, reference: Item) -> float:
     """Centre distance at which the expert sets ``moved`` down beside ``reference``: just clear
-    of it (a block is held face-on to the reference), well inside the 8 cm success radius."""
-    half = moved.size[0] if moved.kind == "block" else moved.radius
-    return half + reference.radius + 0.006
+    of it, well inside what move_near's predicate counts as near (``skills.NEAR_GAP_M``)."""
+    return contact_distance(moved, reference) + PLACE_CLEARANCE
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import numpy as np
 import pybullet as p
 
 from sketchify.sim.errors import SimError
-from sketchify.sim.scene import Scene, grasp_height, near_distance
+from sketchify.sim.scene import Scene, contact_distance, grasp_height, near_distance
 from sketchify.sim.world import (
     CABINET_FRONT_X,
     CABINET_HALF_WIDTH,
@@ -32,7 +32,10 @@ ACTION_NAMES = (
     "x", "y", "z", "roll", "pitch", "yaw", "gripper", "base_x", "base_y", "base_yaw", "mode",
 )
 MAX_STEPS = 100  # 20 s at 5 Hz: an expert that has not finished by then has failed
-NEAR_M = 0.08
+# move_near: the target is near the reference when the gap between their footprints is under
+# this (their centres under contact distance + 3 cm). A fixed centre radius would make "near"
+# depend on size: the old 8 cm left two 3.5 cm-radius objects 1 cm of slack, two blocks 3.6 cm.
+NEAR_GAP_M = 0.03
 REFERENCE_STILL_M = 0.05  # move_near: how far the reference may be pushed and still count
 UPRIGHT_DEG = 15.0
 KNOCKED_DEG = 45.0
@@ -98,7 +101,8 @@ def success(scene: Scene, world: World) -> bool:
         # "Move X near Y" is not done by carrying Y to X: Y must stay (about) where it was.
         start = scene.placements[scene.reference]
         stayed = np.hypot(b[0] - start.x, b[1] - start.y) < REFERENCE_STILL_M
-        return bool(np.hypot(*(a - b)[:2]) < NEAR_M and stayed and _on_counter(world, obj))
+        near = np.hypot(*(a - b)[:2]) < contact_distance(obj.item, ref.item) + NEAR_GAP_M
+        return bool(near and stayed and _on_counter(world, obj))
     if task == "knock_over":
         return _tilt(world, obj) > KNOCKED_DEG
     if task == "place_upright":

@@ -439,6 +439,42 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
     assert len(list(open_shards(out))) == episodes
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
+    """An idle pool worker waits for its next part holding the task queue's lock; killed there,
+    it must not take the lock to its grave (multiprocessing.Pool's terminate() then hung)."""
+    inp = tmp_path / "IN"
+    inp.mkdir()
+    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it.
+    write_recording(inp, "a-long", "ros2", seed=1, n=3000)  # keeps one worker busy
+    write_recording(inp, "b-short", "mcap", seed=0, n=4)
+    out = tmp_path / "out"
+    args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
+            "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while time.monotonic() < deadline and proc.poll() is None and not workers:
+        if (out / "shard-000001.tar").exists():  # the short part is done: its worker is idle
+            servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
+            workers = [w for p in servers for w in _descendants(p)]
+        time.sleep(0.01)
+    assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
+    for pid in workers:  # the idle one and the busy one
+        os.kill(pid, signal.SIGKILL)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()  # a hung job must not outlive the test
+    assert proc.returncode == 1 and "died" in err and "--resume" in err, err
+    assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
+    assert len(list(open_shards(out))) == 2
+
+
 def test_examples_relabel(tmp_path, tiny_translator):
     """examples/bags relabels (with the bundled translator when it is there, else a tiny one)."""
     bags = REPO / "examples" / "bags"

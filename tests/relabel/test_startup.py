@@ -189,18 +189,7 @@ def test_pool_with_every_part_read_ahead_is_byte_identical(six_recordings, tmp_p
         out.mkdir()
         engine = LocalEngine(TranslatorSpec(str(tiny_translator), "auto", 1, 1), workers)
         try:
-            if engine._pool is not None:
-                class NeverReady:  # the first worker never up: every part is read here
-                    def __init__(self, real):
-                        self.real = real
-
-                    def ready(self) -> bool:
-                        return False
-
-                    def get(self):
-                        return self.real.get()
-
-                engine._described = NeverReady(engine._described)
+            engine._workers_up = lambda: False  # the first worker never up: every part is read here
             engine.read_ahead(Pipeline(), parts)
             # ROS 2 bags are directories: their parts are left to the workers
             files = sum(all(Path(r.path).is_file() for r in p.recordings) for p in parts)

@@ -112,3 +112,37 @@ def test_move_near_approach_descends_while_it_closes_in():
     approach = rows[:grasp]
     assert any(away > 0.02 and z + dz < CARRY_Z - 0.005 for away, z, dz, _ in approach)
     assert all(dz <= 1e-6 for _, _, dz, _ in approach)  # never back up on the way in
+
+def _with_gap(scene, world, gap: float) -> bool:
+    """Success with the target set down ``gap`` from the reference's footprint (along x)."""
+    import pybullet as p
+
+    from sketchify.sim.scene import contact_distance
+    from sketchify.sim.skills import success
+
+    target, ref = world.objects[scene.target], world.objects[scene.reference]
+    x, y, _ = world.object_pose(ref)[0]
+    pos, orn = world.object_pose(target)
+    p.resetBasePositionAndOrientation(target.uid, (x + contact_distance(target.item, ref.item) + gap, y, pos[2]),
+                                      orn.tolist(), physicsClientId=world.client)
+    return success(scene, world)
+
+
+def test_move_near_counts_the_gap_between_footprints_not_a_fixed_radius():
+    """Near is the same 3 cm of gap for large and small objects (a fixed 8 cm between centres left
+    two large objects about 1 cm beyond where the expert sets them down)."""
+    from sketchify.sim.scene import contact_distance
+    from sketchify.sim.skills import NEAR_GAP_M
+
+    sizes = set()
+    for seed in range(12):
+        scene = sample_scene("move_near", seed)
+        world = build_world(scene, image_size=32)
+        try:
+            sizes.add(round(contact_distance(world.objects[scene.target].item,
+                                             world.objects[scene.reference].item), 3))
+            assert _with_gap(scene, world, NEAR_GAP_M - 0.005), scene.instruction
+            assert not _with_gap(scene, world, NEAR_GAP_M + 0.005), scene.instruction
+        finally:
+            world.close()
+    assert max(sizes) - min(sizes) > 0.005  # pairs of different sizes were checked

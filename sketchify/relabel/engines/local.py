@@ -12,15 +12,15 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
-import multiprocessing
 import os
 import pickle
-import queue as queue_mod
 import shutil
 import signal
 import sys
 import tempfile
 from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from sketchify.pipeline import Pipeline
@@ -41,32 +41,37 @@ from sketchify.relabel.worker import (
 
 log = logging.getLogger("sketchify")
 
-_POLL_S = 0.2
-
-
 class LocalEngine:
     def __init__(self, spec: TranslatorSpec | None, workers: int) -> None:
         self.spec = spec
         self.workers = workers
-        self._pool: Any = None
-        self._pids: set[int] = set()
-        self._queue: Any = None
-        self._described: Any = None
+        # concurrent.futures, not multiprocessing.Pool: a Pool worker killed while it waits for a
+        # task dies holding the task queue's lock, and Pool.terminate() then waits for that lock
+        # forever; the executor notices the death (the process sentinel), fails every pending
+        # future with BrokenProcessPool and terminates the other workers.
+        self._pool: ProcessPoolExecutor | None = None
+        self._described: list[Future] = []
         self._read: dict[tuple[int, int], str] = {}  # parts read ahead: (shard, index) -> file
         self._read_dir: str | None = None
         if workers == 1:
             forkserver.stop()  # started early for a pool this job turned out not to need
         else:
             ctx = forkserver.context(spec is not None)
-            self._queue = ctx.SimpleQueue()
-            self._pool = ctx.Pool(workers, initializer=_worker_init, initargs=(spec, self._queue))
-            # the first worker up answers (its initializer has loaded T): "the workers run"
-            self._described = self._pool.apply_async(describe_translator, (spec,))
+            self._pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                                             initargs=(spec,))
+            # One call per worker starts them all now (the executor starts forkserver workers
+            # on demand), so each loads T while this process plans; the first answer says the
+            # workers run.
+            self._described = [self._pool.submit(describe_translator, spec) for _ in range(workers)]
 
     def describe(self) -> TranslatorInfo:
         if self._pool is None:  # in-process: torch only once a goal needs T
             return (self.spec and header_info(self.spec)) or describe_translator(self.spec)
-        return self._described.get()
+        done, _ = wait(self._described, return_when=FIRST_COMPLETED)
+        return self._result(next(iter(done)))
+
+    def _workers_up(self) -> bool:
+        return any(f.done() for f in self._described)
 
     def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None:
         """Until the first worker is up, read parts here, from the plan's end.
@@ -79,7 +84,7 @@ class LocalEngine:
         if self._pool is None:
             return
         for part in reversed(parts):
-            if self._described.ready():
+            if self._workers_up():
                 break
             if not all(_small(r) for r in part.recordings):
                 continue
@@ -97,48 +102,33 @@ class LocalEngine:
             for part in parts:
                 yield run_part(settings, part)
             return
-        tasks = [(settings, p, self._read.get((p.shard, p.index))) for p in parts]
-        pending = self._pool.imap_unordered(_task, tasks, chunksize=1)
-        for _ in parts:
-            while True:
-                self._collect_pids()
-                try:
-                    result = pending.next(timeout=_POLL_S)
-                    break
-                except multiprocessing.TimeoutError:
-                    self._check_alive()
-            yield result
+        futures = [self._pool.submit(run_part, settings, p, self._read.get((p.shard, p.index)))
+                   for p in parts]
+        for future in as_completed(futures):  # in the order they finish, as imap_unordered
+            yield self._result(future)
 
     def close(self) -> None:
         pool, self._pool = self._pool, None
         if pool is not None:
-            pool.terminate()  # kills the workers; the job removes their temp files
-            pool.join()
+            # Kill, not wait: close() runs on errors and Ctrl-C, when a worker may be mid-part
+            # (the job removes its temp files). The executor keeps its processes in _processes.
+            for process in list(getattr(pool, "_processes", {}).values()):
+                with contextlib.suppress(Exception):
+                    process.kill()
+            pool.shutdown(wait=True, cancel_futures=True)
         if self._read_dir is not None:
             shutil.rmtree(self._read_dir, ignore_errors=True)
             self._read_dir = None
 
-    def _collect_pids(self) -> None:
-        with contextlib.suppress(OSError, EOFError, queue_mod.Empty):
-            while not self._queue.empty():
-                self._pids.add(self._queue.get())
-
-    def _check_alive(self) -> None:
-        """A worker that dies mid-task (killed, out of memory) loses its task: multiprocessing.Pool
-        would wait for it forever, so stop with an error instead (--resume redoes the shard)."""
-        for pid in self._pids:
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                raise RelabelError(
-                    f"worker process {pid} died (killed, or out of memory?); rerun with --resume"
-                ) from None
-            except PermissionError:  # pragma: no cover - the pid was reused by another user
-                pass
-
-
-def _task(args: tuple[WorkerSettings, PartPlan, str | None]) -> PartResult:
-    return run_part(*args)
+    @staticmethod
+    def _result(future: Future) -> Any:
+        """A task's result; a worker that died (killed, out of memory) is an error, and the
+        executor has stopped the others (--resume redoes the unfinished shards)."""
+        try:
+            return future.result()
+        except BrokenProcessPool:
+            raise RelabelError("a worker process died (killed, or out of memory?); "
+                               "rerun with --resume") from None
 
 
 # Read ahead only recordings this small (their frames are held in memory while read).
@@ -154,11 +144,10 @@ def _small(rec: RecordingPlan) -> bool:
         return False
 
 
-def _worker_init(spec: TranslatorSpec | None, pids: Any) -> None:
+def _worker_init(spec: TranslatorSpec | None) -> None:
     _die_with_parent()
     # The main process owns Ctrl-C: it stops the pool and removes temp files.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    pids.put(os.getpid())
     if spec is not None:
         os.environ["OMP_NUM_THREADS"] = str(spec.threads)
         # Warm up while the main process plans; a bad checkpoint is reported by describe()
