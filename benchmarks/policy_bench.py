@@ -32,6 +32,13 @@ ACTION_DIM = 11
 BATCH = {"tiny": 16, "sim": 16, "small": 8, "rt1": 2}
 
 
+IMAGE_SIZE = 0  # --image-size: 0 keeps each preset's
+
+
+def _config(preset: str):
+    return resolve_config(preset, action_dim=ACTION_DIM, **({"image_size": IMAGE_SIZE} if IMAGE_SIZE else {}))
+
+
 def _timed(fn, repeats: int, warmup: int = 1) -> float:
     """Seconds per call of ``fn`` (median of ``repeats``, after ``warmup`` calls)."""
     for _ in range(warmup):
@@ -46,7 +53,7 @@ def _timed(fn, repeats: int, warmup: int = 1) -> float:
 
 def train_samples_per_s(preset: str, device: str, precision: str, steps: int,
                         layout: torch.memory_format = torch.channels_last) -> float:
-    cfg = resolve_config(preset, action_dim=ACTION_DIM)
+    cfg = _config(preset)
     net = PolicyNetwork(cfg)
     net.use_memory_format(layout)
     net = net.to(device).train()
@@ -54,7 +61,7 @@ def train_samples_per_s(preset: str, device: str, precision: str, steps: int,
     b, s = BATCH[preset], cfg.image_size
     frames = torch.randint(0, 256, (b, cfg.history, s, s, 3), dtype=torch.uint8, device=device)
     goal = torch.randint(0, 256, (b, s, s, 3), dtype=torch.uint8, device=device)
-    tokens = torch.randint(0, 256, (b, cfg.history, ACTION_DIM), device=device)
+    tokens = torch.randint(0, 256, (b, cfg.history, cfg.chunk * ACTION_DIM), device=device)
     valid = torch.ones(b, cfg.history, dtype=torch.bool, device=device)
 
     def step():
@@ -72,7 +79,7 @@ def train_samples_per_s(preset: str, device: str, precision: str, steps: int,
 
 def inference_ms(preset: str, device: str, actions: int) -> tuple[float, float]:
     """(ms per Policy.act with cached tokens, ms per full-window forward: the baseline)."""
-    cfg = resolve_config(preset, action_dim=ACTION_DIM)
+    cfg = _config(preset)
     tok = ActionTokenizer.fit(np.stack([np.zeros(ACTION_DIM), np.ones(ACTION_DIM)]))
     policy = Policy(PolicyNetwork(cfg), tok, device)
     rng = np.random.default_rng(0)
@@ -113,7 +120,7 @@ def _synthetic_shards(out: Path, size: int, episodes: int = 8, frames: int = 20)
 
 
 def loader_windows_per_s(preset: str, shards: list[Path], workers: int, windows: int) -> float:
-    cfg = resolve_config(preset, action_dim=ACTION_DIM)
+    cfg = _config(preset)
     actions, names = action_statistics(shards)
     tok = ActionTokenizer.fit(actions, names)
     wcfg = WindowConfig("sketch", cfg.image_size, cfg.history, cfg.crop_scale, shuffle_buffer=64)
@@ -136,12 +143,15 @@ def main() -> None:
     p.add_argument("--actions", type=int, default=10, help="timed act() calls")
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers for the loader figure")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--image-size", type=int, default=0, help="input size for every preset (0: the preset's)")
     args = p.parse_args()
+    global IMAGE_SIZE
+    IMAGE_SIZE = args.image_size
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, device {args.device}, {torch.get_num_threads()} threads")
     for preset in args.presets.split(","):
-        cfg = resolve_config(preset, action_dim=ACTION_DIM)
+        cfg = _config(preset)
         with torch.device("meta"):
             n = count_parameters(PolicyNetwork(cfg))
         print(f"\n[{preset}] {cfg.image_size}px, parameters {n:,} (A = {ACTION_DIM})")

@@ -69,7 +69,7 @@ class PolicyNetwork(nn.Module):
 
     def use_memory_format(self, memory_format: torch.memory_format) -> None:
         """The convolutions' layout. Channels-last (NHWC, the default) because the frames arrive
-        as (H, W, 3) pixels and oneDNN's NHWC kernels train this small EfficientNet 1.2-1.6x
+        as (H, W, 3) pixels and oneDNN's NHWC kernels train this small EfficientNet 1.1-1.4x
         faster on CPU than NCHW (benchmarks/policy_bench.py); only strides change, not values."""
         self.memory_format = memory_format
         self.to(memory_format=memory_format)
