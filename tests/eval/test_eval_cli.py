@@ -14,6 +14,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from procs import kill_a_spawned_worker
 
 from sketchify.cli import main
 from sketchify.eval import agents
@@ -102,20 +103,6 @@ def test_resume_after_kill_9(small: list[str], reference: Path, tmp_path: Path) 
     assert (out / "metrics.json").read_bytes() == (reference / "metrics.json").read_bytes()
 
 
-def _spawned_workers(pid: int) -> list[int]:
-    """The multiprocessing spawn children of ``pid`` (not its resource tracker)."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (stat.parent / "cmdline").read_bytes()
-        except (OSError, ValueError):
-            continue
-        if ppid == pid and b"spawn_main" in cmdline:
-            out.append(int(stat.parent.name))
-    return out
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_a_dead_worker_stops_the_run_and_resume_finishes_it(small: list[str], reference: Path,
                                                             tmp_path: Path) -> None:
@@ -124,16 +111,7 @@ def test_a_dead_worker_stops_the_run_and_resume_finishes_it(small: list[str], re
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "sketchify", "eval", *small, "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not (workers := _spawned_workers(proc.pid)) and proc.poll() is None:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        assert workers, "the run ended before a worker started"
-        os.kill(workers[0], signal.SIGKILL)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
+    err = kill_a_spawned_worker(proc)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
     assert main(["eval", *small, "--out", str(out), "--resume"]) == 0
     assert (out / "metrics.json").read_bytes() == (reference / "metrics.json").read_bytes()

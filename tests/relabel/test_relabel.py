@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procs import cmdline, descendants
 from relabel_fixtures import ACTION_NAMES, action_rows, write_recording
 
 from sketchify.cli import main
@@ -382,27 +383,21 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
-def _cmdline(pid: int) -> bytes:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return b""
-
-
-def _descendants(pid: int) -> list[int]:
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            out.append(child)
-            todo.append(child)
-    return out
+def _relabel_with_workers(args: list[str], ready: Path) -> tuple[subprocess.Popen, list[int]]:
+    """Start ``sketchify relabel args``; once ``ready`` exists, its pool workers: the
+    forkserver's children (the resource tracker is another child of main)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while time.monotonic() < deadline and proc.poll() is None and not workers:
+        if ready.exists():
+            servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
+            workers = [w for p in servers for w in descendants(p)]
+        time.sleep(0.01)
+    return proc, workers
 
 
 @pytest.mark.slow
@@ -416,20 +411,9 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
     # Kill a worker once the job is under way (a first shard written) and while workers are
-    # still busy: 24 episodes keep them busy well past the first shard. The workers are the
-    # forkserver's children (the resource tracker is another child of main).
-    deadline = time.monotonic() + 120
-    workers: list[int] = []
-    while time.monotonic() < deadline and proc.poll() is None and not workers:
-        if (out / "shard-000000.tar").exists():
-            servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
-            workers = [w for p in servers for w in _descendants(p)]
-        time.sleep(0.02)
+    # still busy: 24 episodes keep them busy well past the first shard.
+    proc, workers = _relabel_with_workers(args, out / "shard-000000.tar")
     assert workers and proc.poll() is None
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
@@ -452,17 +436,8 @@ def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    deadline = time.monotonic() + 120
-    workers: list[int] = []
-    while time.monotonic() < deadline and proc.poll() is None and not workers:
-        if (out / "shard-000001.tar").exists():  # the short part is done: its worker is idle
-            servers = [p for p in _descendants(proc.pid) if b"forkserver" in _cmdline(p)]
-            workers = [w for p in servers for w in _descendants(p)]
-        time.sleep(0.01)
+    # Once the short part is done, its worker is idle.
+    proc, workers = _relabel_with_workers(args, out / "shard-000001.tar")
     assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
     for pid in workers:  # the idle one and the busy one
         os.kill(pid, signal.SIGKILL)

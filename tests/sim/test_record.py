@@ -81,31 +81,13 @@ def test_object_poses_topic_is_json(tmp_path):
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_a_dead_record_worker_is_an_error_not_a_hang(tmp_path):
-    import os
-    import signal
     import subprocess
     import sys
-    import time
+
+    from procs import kill_a_spawned_worker
 
     cmd = [sys.executable, "-m", "sketchify", "sim", "record", "--task", "knock_over", "--episodes", "6",
            "--image-size", "32", "--workers", "2", "--out", str(tmp_path / "demos")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        workers: list[int] = []
-        while not workers and proc.poll() is None and time.monotonic() < deadline:
-            for stat in Path("/proc").glob("[0-9]*/stat"):
-                try:
-                    ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-                    spawned = b"spawn_main" in (stat.parent / "cmdline").read_bytes()
-                except (OSError, ValueError):
-                    continue
-                if ppid == proc.pid and spawned:
-                    workers.append(int(stat.parent.name))
-            time.sleep(0.01)
-        assert workers, "the run ended before a worker started"
-        os.kill(workers[0], signal.SIGKILL)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
+    err = kill_a_spawned_worker(proc)
     assert proc.returncode == 1 and "died" in err, err

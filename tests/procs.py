@@ -1,0 +1,56 @@
+"""Processes seen through /proc, for the tests that kill a command's workers mid-run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+
+def cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _children() -> dict[int, list[int]]:
+    out: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    return out
+
+
+def descendants(pid: int) -> list[int]:
+    children, out, todo = _children(), [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def spawned_workers(pid: int) -> list[int]:
+    """The multiprocessing spawn children of ``pid`` (not its resource tracker)."""
+    return [c for c in _children().get(pid, []) if b"spawn_main" in cmdline(c)]
+
+
+def kill_a_spawned_worker(proc: subprocess.Popen, timeout_s: float = 60) -> str:
+    """SIGKILL ``proc``'s first spawned worker as soon as one runs; ``proc``'s stderr once it
+    ends (it is killed if it is still running ``timeout_s`` later: a hang fails the test)."""
+    try:
+        deadline = time.monotonic() + 120
+        while not (workers := spawned_workers(proc.pid)) and proc.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        assert workers, "the run ended before a worker started"
+        os.kill(workers[0], signal.SIGKILL)
+        return proc.communicate(timeout=timeout_s)[1]
+    finally:
+        proc.kill()
