@@ -220,14 +220,14 @@ def _run_units(cfg: EvalConfig, policies: list[PolicySpec], out: Path, units: li
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    # An executor, not multiprocessing.Pool: a worker that dies (killed, out of memory) fails
-    # the run with an error instead of leaving Pool waiting for its lost unit forever; the
+    from sketchify.pools import submit_all
+
+    # A worker that dies (killed, out of memory) fails the run (sketchify/pools.py); the
     # episodes written so far are kept for --resume.
     with ProcessPoolExecutor(min(cfg.workers, len(units)), mp_context=mp.get_context("spawn"),
                              initializer=_init_worker, initargs=(cfg, policies, str(out), t_sha)) as pool:
-        futures = [pool.submit(run_unit, unit) for unit in units]
         try:
-            for future in as_completed(futures):
+            for future in as_completed(submit_all(pool, run_unit, [(unit,) for unit in units])):
                 unit_results = future.result()
                 results += unit_results
                 on_done(len(unit_results))

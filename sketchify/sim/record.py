@@ -290,12 +290,13 @@ def record_many(
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
-    # An executor, not multiprocessing.Pool: a worker that dies (killed, out of memory) fails
-    # the run with an error instead of leaving Pool waiting for its lost episode forever.
+    from sketchify.pools import submit_all
+
+    # A worker that dies (killed, out of memory) fails the run (sketchify/pools.py).
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         try:
-            for res in pool.map(_record_star, jobs):
-                results.append(res)
+            for future in submit_all(pool, _record_star, [(job,) for job in jobs]):  # plan order
+                results.append(future.result())
                 if progress is not None:
                     progress.update(1)
         except BrokenProcessPool:

@@ -21,9 +21,9 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any
 
 from sketchify.pipeline import Pipeline
+from sketchify.pools import submit_all
 from sketchify.relabel.engines import forkserver
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import PartPlan, RecordingPlan
@@ -41,14 +41,12 @@ from sketchify.relabel.worker import (
 
 log = logging.getLogger("sketchify")
 
+
 class LocalEngine:
     def __init__(self, spec: TranslatorSpec | None, workers: int) -> None:
         self.spec = spec
         self.workers = workers
-        # concurrent.futures, not multiprocessing.Pool: a Pool worker killed while it waits for a
-        # task dies holding the task queue's lock, and Pool.terminate() then waits for that lock
-        # forever; the executor notices the death (the process sentinel), fails every pending
-        # future with BrokenProcessPool and terminates the other workers.
+        # A worker that dies (killed, out of memory) stops the job (sketchify/pools.py).
         self._pool: ProcessPoolExecutor | None = None
         self._described: list[Future] = []
         self._read: dict[tuple[int, int], str] = {}  # parts read ahead: (shard, index) -> file
@@ -62,13 +60,15 @@ class LocalEngine:
             # One call per worker starts them all now (the executor starts forkserver workers
             # on demand), so each loads T while this process plans; the first answer says the
             # workers run.
-            self._described = [self._pool.submit(describe_translator, spec) for _ in range(workers)]
+            with _worker_deaths():
+                self._described = submit_all(self._pool, describe_translator, [(spec,)] * workers)
 
     def describe(self) -> TranslatorInfo:
         if self._pool is None:  # in-process: torch only once a goal needs T
             return (self.spec and header_info(self.spec)) or describe_translator(self.spec)
         done, _ = wait(self._described, return_when=FIRST_COMPLETED)
-        return self._result(next(iter(done)))
+        with _worker_deaths():
+            return next(iter(done)).result()
 
     def _workers_up(self) -> bool:
         return any(f.done() for f in self._described)
@@ -102,10 +102,10 @@ class LocalEngine:
             for part in parts:
                 yield run_part(settings, part)
             return
-        futures = [self._pool.submit(run_part, settings, p, self._read.get((p.shard, p.index)))
-                   for p in parts]
-        for future in as_completed(futures):  # in the order they finish, as imap_unordered
-            yield self._result(future)
+        with _worker_deaths():
+            calls = [(settings, p, self._read.get((p.shard, p.index))) for p in parts]
+            for future in as_completed(submit_all(self._pool, run_part, calls)):  # as they finish
+                yield future.result()
 
     def close(self) -> None:
         pool, self._pool = self._pool, None
@@ -120,15 +120,16 @@ class LocalEngine:
             shutil.rmtree(self._read_dir, ignore_errors=True)
             self._read_dir = None
 
-    @staticmethod
-    def _result(future: Future) -> Any:
-        """A task's result; a worker that died (killed, out of memory) is an error, and the
-        executor has stopped the others (--resume redoes the unfinished shards)."""
-        try:
-            return future.result()
-        except BrokenProcessPool:
-            raise RelabelError("a worker process died (killed, or out of memory?); "
-                               "rerun with --resume") from None
+
+
+@contextlib.contextmanager
+def _worker_deaths() -> Iterator[None]:
+    """A worker that died (killed, out of memory) is an error; the executor has stopped the
+    others (--resume redoes the unfinished shards)."""
+    try:
+        yield
+    except BrokenProcessPool:
+        raise RelabelError("a worker process died (killed, or out of memory?); rerun with --resume") from None
 
 
 # Read ahead only recordings this small (their frames are held in memory while read).
