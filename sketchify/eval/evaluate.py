@@ -217,17 +217,16 @@ def _run_units(cfg: EvalConfig, policies: list[PolicySpec], out: Path, units: li
             on_done(len(unit.episodes))
         return results
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    from sketchify.pools import submit_all
+    from sketchify.pools import finished, submit_all, worker_pool
 
     # A worker that dies (killed, out of memory) fails the run (sketchify/pools.py); the
     # episodes written so far are kept for --resume.
-    with ProcessPoolExecutor(min(cfg.workers, len(units)), mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker, initargs=(cfg, policies, str(out), t_sha)) as pool:
+    with worker_pool(min(cfg.workers, len(units)), mp.get_context("spawn"),
+                     initializer=_init_worker, initargs=(cfg, policies, str(out), t_sha)) as pool:
         try:
-            for future in as_completed(submit_all(pool, run_unit, [(unit,) for unit in units])):
+            for future in finished(pool, submit_all(pool, run_unit, [(unit,) for unit in units])):
                 unit_results = future.result()
                 results += unit_results
                 on_done(len(unit_results))

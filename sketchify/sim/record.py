@@ -287,15 +287,15 @@ def record_many(
                 progress.update(1)
         return results
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
-    from sketchify.pools import submit_all
+    from sketchify.pools import finished, submit_all, worker_pool
 
     # A worker that dies (killed, out of memory) fails the run (sketchify/pools.py).
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    with worker_pool(workers, mp.get_context("spawn")) as pool:
         try:
-            for future in submit_all(pool, _record_star, [(job,) for job in jobs]):  # plan order
+            futures = submit_all(pool, _record_star, [(job,) for job in jobs])
+            for future in finished(pool, futures, ordered=True):  # plan order
                 results.append(future.result())
                 if progress is not None:
                     progress.update(1)

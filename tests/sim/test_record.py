@@ -79,8 +79,6 @@ def test_object_poses_topic_is_json(tmp_path):
     assert max(state["drawers"].values()) >= 0.12
 
 
-@pytest.mark.skip(reason="known bug, open: sim record can still hang when a spawn worker is killed "
-                         "while starting (seen once in CI, 2026-12-18); see the stop note")
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_a_dead_record_worker_is_an_error_not_a_hang(tmp_path):
     import subprocess

@@ -19,11 +19,11 @@ import signal
 import sys
 import tempfile
 from collections.abc import Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from sketchify.pipeline import Pipeline
-from sketchify.pools import submit_all
+from sketchify.pools import finished, kill_workers, submit_all
 from sketchify.relabel.engines import forkserver
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import PartPlan, RecordingPlan
@@ -104,17 +104,15 @@ class LocalEngine:
             return
         with _worker_deaths():
             calls = [(settings, p, self._read.get((p.shard, p.index))) for p in parts]
-            for future in as_completed(submit_all(self._pool, run_part, calls)):  # as they finish
+            for future in finished(self._pool, submit_all(self._pool, run_part, calls)):  # as they finish
                 yield future.result()
 
     def close(self) -> None:
         pool, self._pool = self._pool, None
         if pool is not None:
             # Kill, not wait: close() runs on errors and Ctrl-C, when a worker may be mid-part
-            # (the job removes its temp files). The executor keeps its processes in _processes.
-            for process in list(getattr(pool, "_processes", {}).values()):
-                with contextlib.suppress(Exception):
-                    process.kill()
+            # (the job removes its temp files).
+            kill_workers(pool)
             pool.shutdown(wait=True, cancel_futures=True)
         if self._read_dir is not None:
             shutil.rmtree(self._read_dir, ignore_errors=True)
