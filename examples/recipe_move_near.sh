@@ -8,8 +8,10 @@
 #     over the counter (--wide-start 0.5), so the way in is shown from where a policy drifts to;
 #   - pipelines/sim-recipe.toml: goals mostly T's line sketch (what eval feeds a sketch policy),
 #     with Sobel edges and the raw image, and no geometric distortion of the goal;
-#   - the `sim` preset: the tiny RT-1 with coordinate channels, a 2-frame history, action
-#     chunks of 4 with ACT's temporal ensemble; here at 80 px looking only at the square of the
+#   - the `sim` preset: the tiny RT-1 with coordinate channels and action chunks of 4 with ACT's
+#     temporal ensemble; here with one frame of history (--history 1: the joint state already
+#     says where the hand is and how it moves, and a step costs half as much, so the same
+#     minutes buy 7000 steps instead of 4000), at 80 px looking only at the square of the
 #     fixed camera's image where move_near's objects stand (--view 0.28,0.33,0.62: an object is
 #     then ~5 px across, not 3-4); plus the robot's joint state (--state: where the hand is,
 #     also when it leaves the view), no random crop (--crop-scale 1: with a fixed camera a pixel
@@ -21,7 +23,7 @@ set -euo pipefail
 out="${1:?usage: $0 OUT}"
 here="$(cd "$(dirname "$0")/.." && pwd)"
 episodes="${EPISODES:-400}"
-steps="${STEPS:-4000}"
+steps="${STEPS:-7000}"
 workers="${WORKERS:-2}"
 wide="${WIDE_START:-0.5}"
 eval_episodes="${EVAL_EPISODES:-20}"
@@ -41,7 +43,7 @@ stage "3/4 train-policy: the sim preset (tiny RT-1), $steps steps on $workers da
 # A network this small gains little from a second thread and a lot from a second process
 # (about 1.5x the samples per second on 2 cores).
 OMP_NUM_THREADS=1 torchrun --standalone --nproc-per-node "$workers" -m sketchify train-policy \
-    --shards "$out/shards" --out "$out/policy" --preset sim --state --crop-scale 1.0 \
+    --shards "$out/shards" --out "$out/policy" --preset sim --history 1 --state --crop-scale 1.0 \
     --image-size 80 --view 0.28,0.33,0.62 \
     --batch-size $(( 32 / workers )) --lr 2e-3 --shuffle-buffer 50000 --steps "$steps" \
     --checkpoint-every 500 --seed 0

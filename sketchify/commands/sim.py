@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "expert's clean action, so a policy learns to recover (0: none)")
     rec.add_argument("--noise-rate", type=float, default=0.5,
                      help="fraction of control steps that get --noise")
+    rec.add_argument("--false-close", type=float, default=0.0, metavar="FRACTION",
+                     help="fraction of episodes whose gripper closes for a few steps on the way to the "
+                          "object while the frames are labelled open: recovery from closing too early")
     rec.add_argument("--wide-start", type=float, default=0.0, metavar="FRACTION",
                      help="fraction of episodes whose hand starts anywhere over the counter (seeded), "
                           "not at the scene's start: demonstrations of the way in from everywhere")
@@ -70,7 +73,8 @@ def _run_record(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: must be >= 1")
     config = RecordConfig(image_size=args.image_size, fmt=args.format, distractors=args.distractors,
-                          noise_m=args.noise, noise_rate=args.noise_rate, wide_start=args.wide_start)
+                          noise_m=args.noise, noise_rate=args.noise_rate, false_close=args.false_close,
+                          wide_start=args.wide_start)
     plan = plan_episodes(args.task, args.episodes, args.seed)
     with _progress(len(plan), "sim record") as bar:
         results = record_many(plan, Path(args.out), config, workers=args.workers, progress=bar)

@@ -58,6 +58,9 @@ class RecordConfig:
     jpeg_quality: int = 90
     noise_m: float = 0.0  # DART noise on the executed position deltas (see skills.Perturbation)
     noise_rate: float = 0.5
+    # Fraction of episodes whose gripper closes for a few steps on the way to the object while the
+    # labels say open (see skills.Perturbation): how to recover from closing too early.
+    false_close: float = 0.0
     # Fraction of episodes whose hand starts anywhere in WIDE_START instead of the scene's own
     # start: approaches from every side and height, so a policy that drifts off the demonstrated
     # path has seen the way back to the object from there.
@@ -70,7 +73,7 @@ class RecordConfig:
             raise SimError(f"image size {self.image_size}: must be 16..1024")
         if not 1 <= self.jpeg_quality <= 100:
             raise SimError(f"jpeg quality {self.jpeg_quality}: must be 1..100")
-        Perturbation(self.noise_m, self.noise_rate)  # checks the noise settings
+        Perturbation(self.noise_m, self.noise_rate, false_close=self.false_close)  # checks them
         if not 0.0 <= self.wide_start <= 1.0:
             raise SimError(f"wide start {self.wide_start}: must be a fraction in [0, 1]")
 
@@ -86,8 +89,10 @@ class RecordConfig:
         return dataclasses.replace(scene, ee_start=ee)
 
     def perturbation(self, seed: int) -> Perturbation | None:
-        """The DART noise of the episode of ``seed`` (None without noise)."""
-        return Perturbation(self.noise_m, self.noise_rate, seed) if self.noise_m > 0 else None
+        """The DART noise and false closes of the episode of ``seed`` (None without either)."""
+        if self.noise_m <= 0 and self.false_close <= 0:
+            return None
+        return Perturbation(self.noise_m, self.noise_rate, seed, false_close=self.false_close)
 
 
 @dataclass

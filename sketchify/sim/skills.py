@@ -524,31 +524,53 @@ class Perturbation:
     labels each frame with the expert's *clean* action, so a policy trained on it sees states off
     the expert's path together with the action that leads back: the recovery data plain
     behavioural cloning lacks. Steps that change the gripper command are never perturbed.
+
+    ``false_close``: the same idea for the gripper. In that fraction of episodes the executed
+    gripper closes for ``false_close_steps`` steps during the approach (the expert's first
+    waypoint, the hand still away from the object), starting at a seeded approach step, while
+    the labels say "open". A closed-loop policy that closes too early (the recipe's most common
+    failure: it learned roughly *when* the expert closes) then has seen closed, empty fingers
+    labelled "open and go on", instead of carrying nothing to the goal.
     """
 
     sigma_m: float = 0.0
     rate: float = 0.5
     seed: int = 0
+    false_close: float = 0.0
+    false_close_steps: int = 3
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.sigma_m <= MAX_DPOS:
             raise SimError(f"noise {self.sigma_m} m: must be in [0, {MAX_DPOS}] (the largest step)")
         if not 0.0 <= self.rate <= 1.0:
             raise SimError(f"noise rate {self.rate}: must be in [0, 1]")
+        if not 0.0 <= self.false_close <= 1.0:
+            raise SimError(f"false close {self.false_close}: must be a fraction in [0, 1]")
+        if self.false_close_steps < 1:
+            raise SimError(f"false close steps {self.false_close_steps}: must be >= 1")
 
-    def executor(self) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
-        """``execute(action, previous_action) -> the action to apply`` with a private generator."""
+    def executor(self) -> Callable[..., np.ndarray]:
+        """``execute(action, previous_action, approaching=False) -> the action to apply``, with
+        private generators (``approaching``: the expert is on its first waypoint)."""
         rng = np.random.default_rng([self.seed, 0xDA27])
+        closing = np.random.default_rng([self.seed, 0xC105E])  # its own stream: DART's is unchanged
+        close_from = int(closing.integers(1, 10)) if closing.random() < self.false_close else -1
+        approach = {"steps": 0}
 
-        def execute(action: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+        def execute(action: np.ndarray, previous: np.ndarray | None, approaching: bool = False) -> np.ndarray:
             draw, noise = rng.random(), rng.normal(0.0, 1.0, 3)  # drawn every step: a fixed stream
-            if self.sigma_m == 0.0 or draw >= self.rate:
-                return action
-            if previous is not None and np.sign(action[6]) != np.sign(previous[6]):
-                return action
-            noisy = action.copy()
-            noisy[:3] = np.clip(noisy[:3] + self.sigma_m * noise, -MAX_DPOS, MAX_DPOS)
-            return noisy
+            out = action
+            if self.sigma_m > 0.0 and draw < self.rate and (
+                previous is None or np.sign(action[6]) == np.sign(previous[6])
+            ):
+                out = action.copy()
+                out[:3] = np.clip(out[:3] + self.sigma_m * noise, -MAX_DPOS, MAX_DPOS)
+            if approaching:
+                approach["steps"] += 1
+                if close_from <= approach["steps"] < close_from + self.false_close_steps and action[6] < 0:
+                    out = out.copy()
+                    out[6] = 1.0  # closed, labelled open
+            return out
 
         return execute
 
@@ -570,7 +592,7 @@ def rollout(scene: Scene, world: World, on_step: Callable[[int, np.ndarray], Non
             on_step(t, action)
         if expert.done:
             break
-        world.apply(action if execute is None else execute(action, previous))
+        world.apply(action if execute is None else execute(action, previous, expert.index == 0))
         previous = action
     else:
         return False

@@ -58,3 +58,34 @@ def test_record_config_rejects_bad_noise(tmp_path):
     a = record_episode("move_near", 3, tmp_path / "a", RecordConfig(image_size=32, noise_m=0.01))
     record_episode("move_near", 3, tmp_path / "b", RecordConfig(image_size=32, noise_m=0.01))
     assert a.success and (tmp_path / "a" / "move_near-3.mcap").read_bytes() == (tmp_path / "b" / "move_near-3.mcap").read_bytes()
+
+
+def test_false_close_shuts_the_gripper_on_the_way_in_labelled_open_and_the_expert_recovers():
+    from sketchify.sim.errors import SimError
+
+    with pytest.raises(SimError, match="false close"):
+        Perturbation(false_close=1.5)
+    scene = sample_scene("move_near", 3)
+    labels, applied, opening = [], [], []
+    world = build_world(scene, 32)
+    try:
+        original = world.apply
+
+        def spy(action):
+            applied.append(np.array(action))
+            original(action)
+            opening.append(world.finger_opening())
+
+        world.apply = spy
+        ok = rollout(scene, world, lambda t, a: labels.append(np.array(a)),
+                     Perturbation(false_close=1.0, false_close_steps=3, seed=3))
+    finally:
+        world.close()
+    assert ok  # the expert opens again and still does the task
+    false = [t for t, (x, y) in enumerate(zip(applied, labels, strict=False)) if x[6] > 0 > y[6]]
+    assert len(false) == 3 and false == list(range(false[0], false[0] + 3))
+    first_close = next(t for t, y in enumerate(labels) if y[6] > 0)  # the expert's own grasp
+    assert false[-1] < first_close
+    assert min(opening[t] for t in false) < min(opening[: false[0]])  # the fingers did close
+    # Only the gripper is changed: without DART noise the executed moves are the labels.
+    assert all(np.array_equal(x[:6], y[:6]) for x, y in zip(applied, labels, strict=False))

@@ -45,9 +45,10 @@ def _images(root, n=16):
 
 def test_student_learns_the_teacher(tmp_path):
     teacher, images = _teacher(tmp_path / "t.safetensors"), _images(tmp_path / "img")
+    # precision "fast", not auto: auto is bf16 on an AMX CPU, with other scores and records
     cfg = DistillConfig(teacher=str(teacher), out=str(tmp_path / "run"), images=(str(images),),
                         student="resnet_6blocks:4", steps=80, batch_size=4, crop=0, lr=3e-3,
-                        eval_every=40, heldout_fraction=0.25, threads=1)  # fmt: skip
+                        eval_every=40, heldout_fraction=0.25, threads=1, precision="fast")  # fmt: skip
     result = distill(cfg)
     first, last = result.rows[0], result.rows[-1]
     # observed (1 thread): loss 0.248 -> 0.227 (steps 1-40 -> 41-80), held-out F 0.75 -> 0.84
