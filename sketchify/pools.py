@@ -5,11 +5,15 @@ it waits for a task dies holding the task queue's lock, and ``Pool.terminate()``
 that lock forever; the executor notices a death (the process sentinel), fails every pending future
 with ``BrokenProcessPool`` and terminates the other workers.
 
-Two guards on top of the executor. ``finished`` waits for results with a watchdog of its own: a
-worker process that has exited is ``BrokenProcessPool`` at once, without relying on the executor's
-manager thread to notice (a ``sim record`` run hung once in CI after a worker was killed as it
-started; the cause was not found). ``worker_pool`` kills the workers when its block raises, so an
-error or Ctrl-C does not wait for the tasks they are running.
+Two guards on top of the executor (CPython 3.11's). Its manager thread marks the pool broken
+without the lock ``submit`` holds, so a ``submit`` racing a worker's death can start a new worker
+(the spawn context starts them on demand) after the others were terminated: that worker is never
+terminated, waits for tasks forever, and the interpreter, which joins its children at exit, waits
+for it (the likely cause of a ``sim record`` hang seen once in CI); or the start fails on the pipes just closed
+(``OSError``, ``ValueError: bad value(s) in fds_to_keep``). ``worker_pool`` kills every worker,
+late ones included, when its block raises, and ``submit_all`` turns those start failures into
+``BrokenProcessPool``. ``finished`` waits for results with a watchdog of its own: a worker that
+has exited is ``BrokenProcessPool`` within half a second, whatever the manager thread saw.
 """
 
 from __future__ import annotations
@@ -24,11 +28,16 @@ from typing import Any
 def submit_all(pool: ProcessPoolExecutor, fn: Callable[..., Any], calls: Iterable[tuple]) -> list[Future]:
     """``pool.submit(fn, *args)`` for each ``args`` of ``calls``. A worker that dies while they are
     being submitted is ``BrokenProcessPool`` here too: the executor's manager thread may already
-    have closed its wake-up pipe, and ``submit`` then raises ``OSError: handle is closed``, or
-    starting a worker that was killed at once raises ``BrokenPipeError``."""
+    have closed its wake-up pipe, and ``submit`` then raises ``OSError: handle is closed``; or it
+    has closed the pipes a worker started on demand inherits, and ``submit`` raises ``ValueError:
+    bad value(s) in fds_to_keep`` (seen in CI; a ValueError with every worker alive is re-raised)."""
     try:
         return [pool.submit(fn, *args) for args in calls]
     except OSError as err:
+        raise BrokenProcessPool(f"a worker died while tasks were submitted ({err})") from err
+    except ValueError as err:
+        if not (getattr(pool, "_broken", False) or _a_worker_exited(pool)):
+            raise
         raise BrokenProcessPool(f"a worker died while tasks were submitted ({err})") from err
 
 

@@ -74,3 +74,24 @@ def test_finished_yields_in_order_or_as_they_finish():
         assert list(finished(pool, [slow, fast], ordered=True)) == [slow, fast]
         slow, fast = submit_all(pool, time.sleep, [(1.5,), (0,)])
         assert list(finished(pool, [slow, fast])) == [fast, slow]
+
+
+class _SpawnFailsAfterADeath(_PoolWithADeadWorker):
+    """The executor starting a worker on demand after the manager closed the pipes it inherits."""
+
+    def submit(self, fn, *args):
+        raise ValueError("bad value(s) in fds_to_keep")
+
+
+class _SubmitBugWithLiveWorkers:
+    _processes = {}  # noqa: RUF012
+
+    def submit(self, fn, *args):
+        raise ValueError("a bug of ours, not a death")
+
+
+def test_a_spawn_failure_after_a_death_is_a_broken_pool_and_other_value_errors_are_not():
+    with pytest.raises(BrokenProcessPool, match="fds_to_keep"):
+        submit_all(_SpawnFailsAfterADeath(), print, [(1,)])
+    with pytest.raises(ValueError, match="a bug of ours"):
+        submit_all(_SubmitBugWithLiveWorkers(), print, [(1,)])

@@ -383,8 +383,8 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
-def _relabel_with_workers(args: list[str], ready: Path) -> tuple[subprocess.Popen, list[int]]:
-    """Start ``sketchify relabel args``; once ``ready`` exists, its pool workers: the
+def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, list[int]]:
+    """Start ``sketchify relabel args``; once ``ready()`` is true, its pool workers: the
     forkserver's children (the resource tracker is another child of main)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
@@ -393,7 +393,7 @@ def _relabel_with_workers(args: list[str], ready: Path) -> tuple[subprocess.Pope
     deadline = time.monotonic() + 120
     workers: list[int] = []
     while time.monotonic() < deadline and proc.poll() is None and not workers:
-        if ready.exists():
+        if ready():
             servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
             workers = [w for p in servers for w in descendants(p)]
         time.sleep(0.01)
@@ -405,15 +405,18 @@ def _relabel_with_workers(args: list[str], ready: Path) -> tuple[subprocess.Pope
 def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     inp = tmp_path / "IN"
     inp.mkdir()
-    episodes = 24
-    for i in range(episodes):
+    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it, and
+    # its 3000 frames keep that worker busy well past the short episodes' first shard (a kill
+    # timed on shard-000000 alone can come after the whole job under load: parts finish in any order).
+    write_recording(inp, "a-long", "ros2", seed=1, n=3000)
+    episodes = 7
+    for i in range(episodes - 1):
         write_recording(inp, f"ep{i:02d}", "mcap", seed=i, n=4)
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    # Kill a worker once the job is under way (a first shard written) and while workers are
-    # still busy: 24 episodes keep them busy well past the first shard.
-    proc, workers = _relabel_with_workers(args, out / "shard-000000.tar")
+    # Kill a worker once the job is under way (a first shard written) while the long part runs.
+    proc, workers = _relabel_with_workers(args, lambda: out.is_dir() and any(out.glob("shard-*.tar")))
     assert workers and proc.poll() is None
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
@@ -437,7 +440,7 @@ def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
     # Once the short part is done, its worker is idle.
-    proc, workers = _relabel_with_workers(args, out / "shard-000001.tar")
+    proc, workers = _relabel_with_workers(args, (out / "shard-000001.tar").exists)
     assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
     for pid in workers:  # the idle one and the busy one
         os.kill(pid, signal.SIGKILL)
