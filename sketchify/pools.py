@@ -47,7 +47,7 @@ def finished(pool: ProcessPoolExecutor, futures: list[Future], ordered: bool = F
     before they all finished is ``BrokenProcessPool`` within ``poll_s``."""
     remaining = set(futures)
     index = {f: i for i, f in enumerate(futures)}
-    queue = list(futures)
+    head = 0  # ordered: the first future not yet yielded
     while remaining:
         done, _ = wait(remaining, timeout=poll_s, return_when=FIRST_COMPLETED)
         if not done and _a_worker_exited(pool):
@@ -56,18 +56,23 @@ def finished(pool: ProcessPoolExecutor, futures: list[Future], ordered: bool = F
         if not ordered:
             yield from sorted(done, key=index.__getitem__)
             continue
-        while queue and queue[0].done():
-            yield queue.pop(0)
+        while head < len(futures) and futures[head].done():
+            yield futures[head]
+            head += 1
+
+
+def _workers(pool: ProcessPoolExecutor) -> list[Any]:
+    """The executor's worker processes (it keeps them in ``_processes``; None once shut down)."""
+    return list((getattr(pool, "_processes", None) or {}).values())
 
 
 def _a_worker_exited(pool: ProcessPoolExecutor) -> bool:
-    processes = getattr(pool, "_processes", None) or {}
-    return any(p.exitcode is not None for p in list(processes.values()))
+    return any(p.exitcode is not None for p in _workers(pool))
 
 
 def kill_workers(pool: ProcessPoolExecutor) -> None:
-    """SIGKILL every worker process of ``pool`` (the executor keeps them in ``_processes``)."""
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    """SIGKILL every worker process of ``pool``."""
+    for process in _workers(pool):
         with contextlib.suppress(Exception):
             process.kill()
 

@@ -555,9 +555,10 @@ class Perturbation:
         rng = np.random.default_rng([self.seed, 0xDA27])
         closing = np.random.default_rng([self.seed, 0xC105E])  # its own stream: DART's is unchanged
         close_from = int(closing.integers(1, 10)) if closing.random() < self.false_close else -1
-        approach = {"steps": 0}
+        approach_steps = 0
 
         def execute(action: np.ndarray, previous: np.ndarray | None, approaching: bool = False) -> np.ndarray:
+            nonlocal approach_steps
             draw, noise = rng.random(), rng.normal(0.0, 1.0, 3)  # drawn every step: a fixed stream
             out = action
             if self.sigma_m > 0.0 and draw < self.rate and (
@@ -566,8 +567,8 @@ class Perturbation:
                 out = action.copy()
                 out[:3] = np.clip(out[:3] + self.sigma_m * noise, -MAX_DPOS, MAX_DPOS)
             if approaching:
-                approach["steps"] += 1
-                if close_from <= approach["steps"] < close_from + self.false_close_steps and action[6] < 0:
+                approach_steps += 1
+                if close_from <= approach_steps < close_from + self.false_close_steps and action[6] < 0:
                     out = out.copy()
                     out[6] = 1.0  # closed, labelled open
             return out

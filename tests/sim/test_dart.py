@@ -27,9 +27,11 @@ def test_executor_perturbs_position_only_and_is_seeded():
     assert np.array_equal(Perturbation(0.0).executor()(action, None), action)
 
 
-def test_noisy_rollout_labels_are_the_experts_and_it_still_succeeds():
+def _spied_rollout(perturbation: Perturbation) -> tuple[bool, list, list, list]:
+    """The expert on move_near seed 3 under ``perturbation``: (success, labels, the actions
+    applied, the finger opening after each)."""
     scene = sample_scene("move_near", 3)
-    labels, applied = [], []
+    labels, applied, opening = [], [], []
     world = build_world(scene, 32)
     try:
         original = world.apply
@@ -37,11 +39,17 @@ def test_noisy_rollout_labels_are_the_experts_and_it_still_succeeds():
         def spy(action):
             applied.append(np.array(action))
             original(action)
+            opening.append(world.finger_opening())
 
         world.apply = spy
-        ok = rollout(scene, world, lambda t, a: labels.append(np.array(a)), Perturbation(0.01, 0.5, seed=3))
+        ok = rollout(scene, world, lambda t, a: labels.append(np.array(a)), perturbation)
     finally:
         world.close()
+    return ok, labels, applied, opening
+
+
+def test_noisy_rollout_labels_are_the_experts_and_it_still_succeeds():
+    ok, labels, applied, _ = _spied_rollout(Perturbation(0.01, 0.5, seed=3))
     assert ok
     assert len(applied) == len(labels) - 1  # the terminating step is not applied
     differ = [not np.array_equal(x, y) for x, y in zip(applied, labels, strict=False)]
@@ -65,22 +73,7 @@ def test_false_close_shuts_the_gripper_on_the_way_in_labelled_open_and_the_exper
 
     with pytest.raises(SimError, match="false close"):
         Perturbation(false_close=1.5)
-    scene = sample_scene("move_near", 3)
-    labels, applied, opening = [], [], []
-    world = build_world(scene, 32)
-    try:
-        original = world.apply
-
-        def spy(action):
-            applied.append(np.array(action))
-            original(action)
-            opening.append(world.finger_opening())
-
-        world.apply = spy
-        ok = rollout(scene, world, lambda t, a: labels.append(np.array(a)),
-                     Perturbation(false_close=1.0, false_close_steps=3, seed=3))
-    finally:
-        world.close()
+    ok, labels, applied, opening = _spied_rollout(Perturbation(false_close=1.0, false_close_steps=3, seed=3))
     assert ok  # the expert opens again and still does the task
     false = [t for t, (x, y) in enumerate(zip(applied, labels, strict=False)) if x[6] > 0 > y[6]]
     assert len(false) == 3 and false == list(range(false[0], false[0] + 3))
