@@ -17,7 +17,9 @@
 #     also when it leaves the view), no random crop (--crop-scale 1: with a fixed camera a pixel
 #     is then a place on the counter), and a shuffle buffer that holds every step (batches mix
 #     the whole data set, not ~10 episodes);
-#   - one single-threaded training process per core (torchrun, gloo), 32 windows a step.
+#   - one single-threaded training process per core (torchrun, gloo), 32 windows a step, in fp32
+#     (--precision fp32: on AMX CPUs `auto` would pick bf16 autocast, which for a network this
+#     small is 1.5x slower per step there, and fp32 gives the same numbers on every CPU).
 # Every knob can be overridden from the environment (EPISODES=..., STEPS=..., WORKERS=...).
 set -euo pipefail
 out="${1:?usage: $0 OUT}"
@@ -44,7 +46,7 @@ stage "3/4 train-policy: the sim preset (tiny RT-1), $steps steps on $workers da
 # (about 1.5x the samples per second on 2 cores).
 OMP_NUM_THREADS=1 torchrun --standalone --nproc-per-node "$workers" -m sketchify train-policy \
     --shards "$out/shards" --out "$out/policy" --preset sim --history 1 --state --crop-scale 1.0 \
-    --image-size 80 --view 0.28,0.33,0.62 \
+    --image-size 80 --view 0.28,0.33,0.62 --precision fp32 \
     --batch-size $(( 32 / workers )) --lr 2e-3 --shuffle-buffer 50000 --steps "$steps" \
     --checkpoint-every 500 --seed 0
 

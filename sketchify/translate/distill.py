@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import logging
 import math
 import time
 from collections.abc import Iterator, Sequence
@@ -51,8 +50,6 @@ from sketchify.translate.generators import GENERATORS, NORMS, GeneratorConfig, b
 from sketchify.translate.precisions import PRECISIONS, resolve_training_precision
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.translator import Translator
-
-log = logging.getLogger("sketchify.distill")
 
 STUDENT_DEFAULT = "resnet_6blocks:32"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".webp", ".tif", ".tiff")
@@ -167,7 +164,7 @@ def _image_files(inputs: Sequence[str]) -> list[Path]:
     return files
 
 
-def label_frames(cfg: DistillConfig, teacher: Translator) -> Frames:
+def label_frames(cfg: DistillConfig, teacher: Translator, progress: bool = False) -> Frames:
     """Resize every input to the teacher's load size and let the teacher sketch it."""
     size = teacher.load_size
     names, images = [], []
@@ -179,11 +176,22 @@ def label_frames(cfg: DistillConfig, teacher: Translator) -> Frames:
     if len(names) < 2:
         raise TranslatorError(f"distill needs at least 2 frames (one to hold out), got {len(names)}")
     stack = np.stack(images)
-    sketches = np.concatenate([
-        teacher.forward_uint8(stack[k : k + teacher.batch_size])
-        for k in range(0, len(stack), teacher.batch_size)
-    ])  # fmt: skip
-    return Frames(names, stack, sketches)
+    starts = range(0, len(stack), teacher.batch_size)
+    with _bar(progress, len(stack), "distill: teacher labels", "img") as bar:
+        sketches = []
+        for k in starts:
+            sketches.append(teacher.forward_uint8(stack[k : k + teacher.batch_size]))
+            bar.update(len(sketches[-1]))
+    return Frames(names, stack, np.concatenate(sketches))
+
+
+def _bar(enabled: bool, total: int, desc: str, unit: str) -> Any:
+    """A tqdm bar on stderr, or one that shows nothing."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, disable=not enabled)
 
 
 def split(names: Sequence[str], fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +254,7 @@ def distill(cfg: DistillConfig, progress: bool = False) -> DistillResult:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     teacher = Translator.load(cfg.teacher, precision=cfg.precision, num_threads=cfg.threads)
-    frames = label_frames(cfg, teacher)
+    frames = label_frames(cfg, teacher, progress)
     train, held = split(frames.names, cfg.heldout_fraction)
     arch, ngf = parse_student(cfg.student)
     gen = GeneratorConfig(arch, ngf, cfg.norm, 3, teacher.checkpoint.generator.output_nc)
@@ -285,27 +293,38 @@ def _train(cfg: DistillConfig, net: nn.Module, gen: GeneratorConfig, teacher: Tr
     losses = np.zeros(cfg.steps, np.float32)
     rows = [_evaluate(0, net, gen, teacher, frames, held, losses[:0], 0.0)]
     t0 = time.perf_counter()
-    for step in range(cfg.steps):
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, cfg)
-        x, y = sample_batch(frames, train, cfg, rng)
-        net.train()
-        with torch.autocast("cpu", dtype or torch.bfloat16, enabled=dtype is not None):
-            output = net(x)
-        loss = weighted_l1(output, y, cfg.stroke_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        losses[step] = float(loss.detach())
-        done = step + 1
-        if done % cfg.eval_every == 0 or done == cfg.steps:
-            since = losses[rows[-1]["step"] : done]
-            rows.append(_evaluate(done, net, gen, teacher, frames, held, since,
-                                  time.perf_counter() - t0))  # fmt: skip
-            if progress:
-                log.info("distill: step %d loss %.4f held-out F %.3f", done, rows[-1]["loss"],
-                         rows[-1]["heldout_fscore"])  # fmt: skip
+    with _bar(progress, cfg.steps, "distill: student", "step") as bar:
+        for step in range(cfg.steps):
+            _step(cfg, net, opt, frames, train, rng, dtype, losses, step)
+            bar.update(1)
+            done = step + 1
+            if done % 20 == 0 or done == cfg.steps:
+                bar.set_postfix(loss=f"{losses[max(0, done - 20):done].mean():.4f}")
+            if done % cfg.eval_every == 0 or done == cfg.steps:
+                since = losses[rows[-1]["step"] : done]
+                rows.append(_evaluate(done, net, gen, teacher, frames, held, since,
+                                      time.perf_counter() - t0))  # fmt: skip
+                if progress:
+                    bar.write(f"distill: step {done} loss {rows[-1]['loss']:.4f} "
+                              f"held-out F {rows[-1]['heldout_fscore']:.3f}")
     return rows, losses
+
+
+def _step(cfg: DistillConfig, net: nn.Module, opt: torch.optim.Optimizer, frames: Frames,
+          train: np.ndarray, rng: np.random.Generator, dtype: torch.dtype | None,
+          losses: np.ndarray, step: int) -> None:  # fmt: skip
+    """One optimizer step on a fresh batch of crops; its loss goes into ``losses[step]``."""
+    for group in opt.param_groups:
+        group["lr"] = lr_at(step, cfg)
+    x, y = sample_batch(frames, train, cfg, rng)
+    net.train()
+    with torch.autocast("cpu", dtype or torch.bfloat16, enabled=dtype is not None):
+        output = net(x)
+    loss = weighted_l1(output, y, cfg.stroke_weight)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    losses[step] = float(loss.detach())
 
 
 def _evaluate(step: int, net: nn.Module, gen: GeneratorConfig, teacher: Translator,

@@ -42,8 +42,9 @@ def trained(tmp_path_factory):
                 {"note": "untrained"}, 0)
     return {**policies, "untrained": untrained,
             "held_out": write_goal_use_shards(root / "held-out", HELD_OUT, per_shard=8),
-            # The blind control is shown goals like those it was trained on (all blank): shown
-            # real ones, its answer to an image it never saw is arbitrary, not a use of the goal.
+            # The blind control is shown blank goals: all alike, so a swap changes nothing for a
+            # policy that has no other way to the goal. (Shown real ones after 120 steps on
+            # shuffled goals, its answers still move with them: not learnt, but not yet unlearnt.)
             "held_out_blank": write_goal_use_shards(root / "held-out-blank", HELD_OUT, constant_goal=True,
                                                     per_shard=8),
             "small": write_goal_use_shards(root / "small", range(3000, 3003))}

@@ -10,13 +10,16 @@ blocks' outlines, the gripper scribbled in where it ended), the goal image that 
 instruction names the target's colour.
 
 ``write_goal_use_shards`` writes them with the project's shard writer and manifest (as relabel
-does); ``constant_goal=True`` gives every episode the same blank sketch and goal image (the
-goal-blind control, trained on the same observations and actions).
+does); ``constant_goal=True`` gives every episode the same blank sketch and goal image;
+``shuffled_goals=True`` gives each episode the goal of another, drawn at random (the goal-blind
+control: the same observations, actions and kind of goals, but goals that say nothing, so it
+learns to act without them; trained on one blank goal instead, a policy has never seen a goal
+vary and reacts to real ones arbitrarily: 0.78 on an AMX CPU).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -127,10 +130,13 @@ def goal_use_sample(sc: GoalUseScene, which: str, constant_goal: bool = False,
 
 
 def write_goal_use_shards(out: Path, seeds: range, constant_goal: bool = False,
-                          per_shard: int = 16) -> Path:
+                          per_shard: int = 16, shuffled_goals: bool = False) -> Path:
     """Both episodes (left and right target) of every scene in ``seeds``, as a relabel output."""
     samples = [goal_use_sample(GoalUseScene.sample(s), which, constant_goal)
                for s in seeds for which in TARGETS]
+    if shuffled_goals:
+        donors = np.random.default_rng(0).permutation(len(samples))
+        samples = [replace(s, goal=samples[d].goal, sketch=samples[d].sketch) for s, d in zip(samples, donors, strict=True)]
     return write_relabel_output(out, samples, per_shard, tool="tests/policy/goal_use")
 
 
@@ -152,22 +158,23 @@ def first_step_direction_accuracy(policy, seeds: range) -> float:
     return hits / total
 
 
-def train_goal_use_policy(root: Path, constant_goal: bool, goal: str = "sketch", steps: int = 120,
+def train_goal_use_policy(root: Path, blind: bool, goal: str = "sketch", steps: int = 120,
                           scenes: int = 40) -> Path:
     """Train a tiny policy on the goal-use shards of scenes 0..scenes-1 (about 15 s on 2 CPU
-    cores); returns its ``policy.safetensors``."""
+    cores), on shuffled goals when ``blind``; returns its ``policy.safetensors``. In fp32, so
+    that the outcome does not depend on the CPU (auto is bf16 on AMX)."""
     from sketchify.policy import TrainConfig, train
 
-    name = "constant" if constant_goal else "goals"
-    shards = write_goal_use_shards(root / f"shards-{name}", range(scenes), constant_goal)
+    name = "shuffled" if blind else "goals"
+    shards = write_goal_use_shards(root / f"shards-{name}", range(scenes), shuffled_goals=blind)
     cfg = TrainConfig(shards=(str(shards),), out=str(root / f"policy-{name}-{goal}"), preset="tiny",
                       goal=goal, image_size=32, steps=steps, batch_size=8, lr=3e-3,
-                      checkpoint_every=steps, log_every=steps)
+                      checkpoint_every=steps, log_every=steps, precision="fp32")
     return train(cfg).out / "policy.safetensors"
 
 
 def shared_goal_use_policies(tmp_path_factory) -> dict[str, Path]:
-    """The goal-following and the goal-blind (constant goal) policy, trained once per test run:
+    """The goal-following and the goal-blind (shuffled goals) policy, trained once per test run:
     pytest-xdist workers share them through the run's temp folder, one trains while the others
     wait on a lock. ``{"follows": ckpt, "blind": ckpt}``."""
     import fcntl
@@ -179,10 +186,10 @@ def shared_goal_use_policies(tmp_path_factory) -> dict[str, Path]:
     found = {}
     with open(root / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        for name, constant in (("follows", False), ("blind", True)):
+        for name, blind in (("follows", False), ("blind", True)):
             done = root / f"{name}.done"
             if not (done.exists() and Path(done.read_text()).exists()):
-                ckpt = train_goal_use_policy(root, constant_goal=constant)
+                ckpt = train_goal_use_policy(root, blind=blind)
                 done.write_text(str(ckpt))
             found[name] = Path(done.read_text())
     return found

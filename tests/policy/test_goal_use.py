@@ -3,7 +3,8 @@
 Two goals in the same initial scene need opposite actions, and the first observation is the same
 for both: a policy can only be right on both by reading its goal. Scenes 1000+ are held out (the
 policies train on scenes 0-39). A goal-blind control, trained on the same observations and
-actions with one constant goal, acts (nearly) the same for both goals and scores about 50%.
+actions with each episode's goal swapped for a random other one's (goals that say nothing), learns
+to act without its goal and scores about 50%.
 """
 
 from sketchify.policy import Policy

@@ -27,6 +27,7 @@ from sketchify.relabel import (
     plan_shards,
     relabel,
 )
+from sketchify.relabel.shard_writer import part_name
 from sketchify.shards import ShardError, open_shards, read_manifest, sha256_file
 
 REPO = Path(__file__).resolve().parents[2]
@@ -402,14 +403,11 @@ def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, lis
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-@pytest.mark.xfail(strict=False, reason="open: under the full suite's load the job sometimes ends "
-                   "with exit 0 after the kill (2 of 5 local full runs, 2026-12-18); cause not found")
 def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     inp = tmp_path / "IN"
     inp.mkdir()
-    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it, and
-    # its 3000 frames keep that worker busy well past the short episodes' first shard (a kill
-    # timed on shard-000000 alone can come after the whole job under load: parts finish in any order).
+    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it and
+    # streams its 3000 frames into shard-000000's part file for a second or more.
     write_recording(inp, "a-long", "ros2", seed=1, n=3000)
     episodes = 7
     for i in range(episodes - 1):
@@ -417,10 +415,14 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    # Kill a worker once the job is under way (a first shard written) while the long part runs.
-    proc, workers = _relabel_with_workers(args, lambda: out.is_dir() and any(out.glob("shard-*.tar")))
+    # Kill a worker while the long part is being written. (Timed on the first shard written
+    # instead, the kill could land after every part was done under load: the main process,
+    # starved, assembles shards late, and the job then rightly ends with 0.)
+    long_part = out / part_name("shard-000000.tar", 0)
+    proc, workers = _relabel_with_workers(args, long_part.exists)
     assert workers and proc.poll() is None
     os.kill(workers[0], signal.SIGKILL)
+    assert not (out / "shard-000000.tar").exists(), "the long part ended before the kill"
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
@@ -428,8 +430,6 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
     assert len(list(open_shards(out))) == episodes
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     """An idle pool worker waits for its next part holding the task queue's lock; killed there,
     it must not take the lock to its grave (multiprocessing.Pool's terminate() then hung)."""

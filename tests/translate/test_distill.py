@@ -78,7 +78,9 @@ def test_cli_is_deterministic_and_checks_its_arguments(tmp_path, capsys):
     args = ["distill", "--teacher", str(teacher), "--images", str(images), "--student",
             "resnet_6blocks:2", "--steps", "3", "--crop", "16", "--threads", "1"]  # fmt: skip
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
-    assert "held-out F-score vs teacher" in capsys.readouterr().out
+    first = capsys.readouterr()
+    assert "held-out F-score vs teacher" in first.out
+    assert "distill: teacher labels" in first.err and "distill: student" in first.err  # progress bars
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     a, b = (load_translator(tmp_path / d / "student.safetensors") for d in "ab")
     assert a.training == b.training  # (safetensors orders its metadata keys as it likes)
