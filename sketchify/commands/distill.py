@@ -26,8 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     net = parser.add_argument_group("networks")
     net.add_argument("--teacher", required=True, metavar="CKPT",
                      help="the translator to imitate: ours (.safetensors) or a PhotoSketch/pix2pix .pth")
-    net.add_argument("--student", default="resnet_6blocks:32", metavar="ARCH[:NGF]",
-                     help="student generator (default resnet_6blocks:32)")
+    # distill.STUDENT_DEFAULT, spelled out: the parser must not import torch
+    net.add_argument("--student", default="resnet_6blocks:16", metavar="ARCH[:NGF]",
+                     help="student generator (default resnet_6blocks:16)")
     net.add_argument("--norm", choices=("instance", "batch", "none"), default="instance",
                      help="student normalization (default instance: per image, as inference runs)")
 

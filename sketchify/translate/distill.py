@@ -1,8 +1,8 @@
 """Distil the translator T into a small, fast student trained on the teacher's own sketches.
 
 A user with PhotoSketch-class weights (resnet_9blocks, ngf 64: ~98 GFLOP per 256x256 image) and
-tens of thousands of episodes is bound by T. The student (default ``resnet_6blocks:32``, ~5x fewer
-FLOPs) learns to draw what the teacher draws on the user's own frames -- images from folders, or
+tens of thousands of episodes is bound by T. The student (default ``resnet_6blocks:16``, ~20x fewer
+FLOPs, 6.4x the speed in bf16 on AMX and 10.6x in fp32 Winograd at 256x256) learns to draw what the teacher draws on the user's own frames -- images from folders, or
 frames of recordings -- so it only needs to be good where it will be used.
 
 Data: every frame is resized (PIL-bicubic) to the teacher's load size and translated once by the
@@ -51,7 +51,7 @@ from sketchify.translate.precisions import PRECISIONS, resolve_training_precisio
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.translator import Translator
 
-STUDENT_DEFAULT = "resnet_6blocks:32"
+STUDENT_DEFAULT = "resnet_6blocks:16"  # >= 6x a resnet_9blocks:64 at 256^2, bf16 and fast
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".webp", ".tif", ".tiff")
 STROKE = 128  # gray below this is a stroke, as finetune.fscore counts it
 

@@ -97,3 +97,11 @@ def test_heldout_split_is_by_name_and_never_empty():
     assert list(split([f"f{i}" for i in range(200)], 0.1)[1]) == list(held)
     train, held = split(["a", "b"], 0.1)
     assert len(held) == 1 and len(train) == 1
+
+
+def test_the_cli_default_student_is_the_library_default():
+    from sketchify.cli import build_parser
+    from sketchify.translate.distill import STUDENT_DEFAULT
+
+    args = build_parser().parse_args(["distill", "--teacher", "t", "--images", "i", "--out", "o"])
+    assert args.student == STUDENT_DEFAULT == DistillConfig(teacher="t", out="o", images=("i",)).student
