@@ -44,16 +44,18 @@ def _images(root, n=16):
 
 
 def test_student_learns_the_teacher(tmp_path):
-    teacher, images = _teacher(tmp_path / "t.safetensors"), _images(tmp_path / "img")
+    teacher, images = _teacher(tmp_path / "t.safetensors"), _images(tmp_path / "img", n=24)
     # precision "fast", not auto: auto is bf16 on an AMX CPU, with other scores and records
     cfg = DistillConfig(teacher=str(teacher), out=str(tmp_path / "run"), images=(str(images),),
-                        student="resnet_6blocks:4", steps=80, batch_size=4, crop=0, lr=3e-3,
-                        eval_every=40, heldout_fraction=0.25, threads=1, precision="fast")  # fmt: skip
+                        student="resnet_6blocks:4", steps=160, batch_size=4, crop=0, lr=3e-3,
+                        eval_every=80, heldout_fraction=0.25, threads=1, precision="fast")  # fmt: skip
     result = distill(cfg)
     first, last = result.rows[0], result.rows[-1]
-    # observed (1 thread): loss 0.248 -> 0.227 (steps 1-40 -> 41-80), held-out F 0.75 -> 0.84
-    # and gray-level difference 38 -> 31; the untrained student is mid-gray, "strokes" everywhere
-    assert first["step"] == 0 and last["step"] == 80
+    # observed (1 thread, Intel Xeon with AMX): loss 0.247 -> 0.225 (steps 1-80 -> 81-160),
+    # held-out F 0.72 -> 0.84 and gray-level difference 38.7 -> 32.5 on 6 held-out images (at 80
+    # steps on 4 it was 0.70 -> 0.78: too close to the +0.05 below); the untrained student is
+    # mid-gray, "strokes" everywhere
+    assert first["step"] == 0 and last["step"] == 160
     assert last["loss"] < result.rows[1]["loss"] < 0.5
     assert last["heldout_fscore"] > first["heldout_fscore"] + 0.05
     assert last["heldout_gray_diff"] < first["heldout_gray_diff"] - 3
