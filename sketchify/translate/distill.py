@@ -1,8 +1,9 @@
 """Distil the translator T into a small, fast student trained on the teacher's own sketches.
 
 A user with PhotoSketch-class weights (resnet_9blocks, ngf 64: ~98 GFLOP per 256x256 image) and
-tens of thousands of episodes is bound by T. The student (default ``resnet_6blocks:16``, ~20x fewer
-FLOPs, 6.4x the speed in bf16 on AMX and 10.6x in fp32 Winograd at 256x256) learns to draw what the teacher draws on the user's own frames -- images from folders, or
+tens of thousands of episodes is bound by T. The student (default ``resnet_6blocks:16``: ~20x
+fewer FLOPs by estimate; at 256x256 6.4x the speed in bf16 on AMX, 10.6x in fp32 Winograd)
+learns to draw what the teacher draws on the user's own frames -- images from folders, or
 frames of recordings -- so it only needs to be good where it will be used.
 
 Data: every frame is resized (PIL-bicubic) to the teacher's load size and translated once by the
@@ -29,6 +30,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -176,10 +178,9 @@ def label_frames(cfg: DistillConfig, teacher: Translator, progress: bool = False
     if len(names) < 2:
         raise TranslatorError(f"distill needs at least 2 frames (one to hold out), got {len(names)}")
     stack = np.stack(images)
-    starts = range(0, len(stack), teacher.batch_size)
+    sketches = []
     with _bar(progress, len(stack), "distill: teacher labels", "img") as bar:
-        sketches = []
-        for k in starts:
+        for k in range(0, len(stack), teacher.batch_size):
             sketches.append(teacher.forward_uint8(stack[k : k + teacher.batch_size]))
             bar.update(len(sketches[-1]))
     return Frames(names, stack, np.concatenate(sketches))
@@ -187,8 +188,6 @@ def label_frames(cfg: DistillConfig, teacher: Translator, progress: bool = False
 
 def _bar(enabled: bool, total: int, desc: str, unit: str) -> Any:
     """A tqdm bar on stderr, or one that shows nothing."""
-    import sys
-
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, disable=not enabled)

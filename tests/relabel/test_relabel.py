@@ -430,6 +430,8 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
     assert len(list(open_shards(out))) == episodes
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     """An idle pool worker waits for its next part holding the task queue's lock; killed there,
     it must not take the lock to its grave (multiprocessing.Pool's terminate() then hung)."""
