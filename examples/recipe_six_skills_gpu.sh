@@ -12,7 +12,7 @@ sketchify sim record --task all --episodes "$episodes" --seed 0 --image-size 128
     --workers "$workers" --format mcap --out "$out/demos"
 sketchify relabel "$out/demos" "$out/shards" --pipeline "$here/pipelines/sim.toml" \
     --workers "$workers" --seed 0 --overwrite
-sketchify train-policy --shards "$out/shards" --out "$out/policy" --preset small --chunk 4 \
+sketchify train-policy --shards "$out/shards" --out "$out/policy" --preset small --chunk 4 --keypoints 16 \
     --device cuda --steps "$steps" --checkpoint-every 2000 --seed 0
 sketchify eval --policy "$out/policy/policy.safetensors" --suite h1,h2 --episodes 15 \
     --image-size 128 --workers "$workers" --seed 0 --out "$out/eval"

@@ -78,9 +78,9 @@ def _offline(args: argparse.Namespace) -> int:
 
 
 def _bar():
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=0, desc="eval", unit="episode", file=sys.stderr, dynamic_ncols=True)
+    return bar(0, "eval", "episode")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,6 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rec.add_argument("--wide-start", type=float, default=0.0, metavar="FRACTION",
                      help="fraction of episodes whose hand starts anywhere over the counter (seeded), "
                           "not at the scene's start: demonstrations of the way in from everywhere")
+    rec.add_argument("--near-start", type=float, default=0.0, metavar="FRACTION",
+                     help="fraction of episodes whose hand starts low beside the target, a hand's width "
+                          "off (seeded; not with --wide-start's episodes): recovery from a near miss")
+    rec.add_argument("--carry-start", type=float, default=0.0, metavar="FRACTION",
+                     help="fraction of move_near episodes recorded from the carry on: grasped and lifted "
+                          "unrecorded, moved a few steps aside, then carried to the spot and set down "
+                          "(seeded; not with --wide-start's or --near-start's episodes)")
     exp = sub.add_parser("experts", help="measure each scripted expert's success rate on seeded scenes")
     exp.add_argument("--episodes", type=int, default=20, help="scenes per skill")
     exp.add_argument("--seed", type=int, default=0, help="first seed")
@@ -59,9 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _progress(total: int, desc: str):
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=total, desc=desc, file=sys.stderr, disable=total < 4)
+    return bar(total, desc, "ep", enabled=total >= 4)
 
 
 def _run_record(args: argparse.Namespace) -> int:
@@ -74,7 +81,8 @@ def _run_record(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes {args.episodes}: must be >= 1")
     config = RecordConfig(image_size=args.image_size, fmt=args.format, distractors=args.distractors,
                           noise_m=args.noise, noise_rate=args.noise_rate, false_close=args.false_close,
-                          wide_start=args.wide_start)
+                          wide_start=args.wide_start, near_start=args.near_start,
+                          carry_start=args.carry_start)
     plan = plan_episodes(args.task, args.episodes, args.seed)
     with _progress(len(plan), "sim record") as bar:
         results = record_many(plan, Path(args.out), config, workers=args.workers, progress=bar)

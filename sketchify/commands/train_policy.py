@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import sys
 
 from sketchify.errors import UsageError
 
@@ -54,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output-stride", type=int, default=0, choices=(0, 8, 16, 32),
                    help="EfficientNet's total stride (0: the preset's; RT-1's is 32): 16 or 8 keep a "
                         "larger feature map for small images, at more compute")
+    p.add_argument("--keypoints", type=int, default=-1, metavar="K",
+                   help="K spatial-softmax keypoints of the 1/8-scale features as one more token per "
+                        "frame (-1: the preset's; 0: none): where things are, finer than the tokens' map")
     p.add_argument("--label-sigma", type=float, default=0.0, metavar="BINS",
                    help="HL-Gauss target std in bins for continuous action dims (0: RT-1's one-hot "
                         "cross-entropy)")
@@ -100,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
         history=args.history, chunk=args.chunk, cache_mb=args.cache_mb, state=args.state,
         crop_scale=args.crop_scale, view=args.view, output_stride=args.output_stride,
-        label_sigma=args.label_sigma,
+        keypoints=args.keypoints, label_sigma=args.label_sigma,
     )
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar
@@ -110,10 +112,9 @@ def run(args: argparse.Namespace) -> int:
             return
         if not bars:
             bars.append(_progress(args.steps))
-        bars[0].n = step
         if row is not None:
             bars[0].set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['accuracy']:.2f}", refresh=False)
-        bars[0].refresh()
+        bars[0].update(step - bars[0].n)  # redraws at the bar's own interval, not every step
 
     try:
         result = train(cfg, resume=args.resume, on_step=on_step)
@@ -129,9 +130,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _progress(total: int):
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=total, desc="train-policy", unit="step", file=sys.stderr, dynamic_ncols=True)
+    return bar(total, "train-policy", "step")
 
 
 def _dry_run(args: argparse.Namespace) -> int:

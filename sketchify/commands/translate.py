@@ -147,8 +147,7 @@ def _write_png(path: Path, gray) -> None:
 def _translate(args: argparse.Namespace) -> int:
     from concurrent.futures import ThreadPoolExecutor
 
-    from tqdm import tqdm
-
+    from sketchify.progress import bar as progress_bar
     from sketchify.translate.translator import Translator
 
     files, failed = _expand(args.images)
@@ -166,7 +165,7 @@ def _translate(args: argparse.Namespace) -> int:
         _report(item, reason)
     batches = _batches(files, args.batch_size)
     written = 0
-    bar = tqdm(total=len(files), desc="translate", unit="img", file=sys.stderr, disable=None)
+    bar = progress_bar(len(files), "translate", "img")
     # decoding the next batch and encoding the last one overlap the network's forward (cv2
     # releases the GIL), so no core idles while the main thread reads or writes files
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:

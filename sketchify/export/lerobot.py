@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -476,6 +475,6 @@ def _chain(first: _Episode, rest: Iterator[_Episode]) -> Iterator[_Episode]:
 def _progress(config: ExportConfig, total: int) -> Any:
     if not config.progress:
         return None
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=total, unit="ep", desc="export lerobot", file=sys.stderr, dynamic_ncols=True)
+    return bar(total, "export lerobot", "ep")

@@ -56,6 +56,7 @@ class PolicyConfig:
     # CoordConv (Liu et al. 2018): two channels of pixel x, y in [-1, 1] beside the image, so the
     # convolutions can tell where in the fixed camera's view a thing is, not only what it is.
     coord_channels: bool = False
+    keypoints: int = 0  # spatial-softmax keypoints of the stride-8 features, one token (0: none)
     # Proprioception (LeRobot's observation.state; RT-1 has none): the robot's state vector,
     # standardised with the training data's mean and std, is one more token per frame. The
     # statistics come from the data (like action_dim); empty: no state input.
@@ -83,6 +84,8 @@ class PolicyConfig:
             _fail("output_stride", self.output_stride, "must be 8, 16 or 32")
         if self.d_model % self.heads:
             _fail("d_model", self.d_model, f"must be divisible by heads = {self.heads}")
+        if self.keypoints < 0:
+            _fail("keypoints", self.keypoints, "must be >= 0")
         if self.action_dim < 0:
             _fail("action_dim", self.action_dim, "must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
@@ -106,8 +109,8 @@ class PolicyConfig:
 
     @property
     def frame_tokens(self) -> int:
-        """Tokens per history step: TokenLearner's, + 1 for the state."""
-        return self.tokens_per_frame + (1 if self.state_dim else 0)
+        """Tokens per history step: TokenLearner's, + 1 for the keypoints, + 1 for the state."""
+        return self.tokens_per_frame + (1 if self.keypoints else 0) + (1 if self.state_dim else 0)
 
     @property
     def stem_channels(self) -> int:

@@ -143,6 +143,14 @@ class EfficientNet(nn.Module):
         )
         self.out_channels = round_channels(HEAD_CHANNELS, width_mult)
         self.head = conv_bn_act(specs[-1].out_channels, self.out_channels, 1, act=act)
+        # The last block at stride 8 (the stem halves, then each stride-2 block): ``forward_tap``
+        # also returns its output, a map 4x finer than the head's at the paper's stride.
+        stride, self.tap_index = 2, 0
+        for i, spec in enumerate(specs):
+            stride *= spec.stride
+            if stride <= 8:
+                self.tap_index = i
+        self.tap_channels = specs[self.tap_index].out_channels
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -156,10 +164,17 @@ class EfficientNet(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+        return self.forward_tap(x, cond)[0]
+
+    def forward_tap(self, x: torch.Tensor, cond: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the head's output, the stride-8 block's output (N, ``tap_channels``, H/8, W/8))."""
         x = self.stem(x)
+        tap = x
         for i, block in enumerate(self.blocks):
             x = block(x)
             if self.films is not None:
                 assert cond is not None, "a FiLM-conditioned EfficientNet needs cond"
                 x = self.films[i](x, cond)
-        return self.head(x)
+            if i == self.tap_index:
+                tap = x
+        return self.head(x), tap

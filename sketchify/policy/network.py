@@ -15,6 +15,7 @@ from sketchify.policy.config import PolicyConfig
 from sketchify.policy.efficientnet import EfficientNet
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.instruction import InstructionEmbedding
+from sketchify.policy.keypoints import KeypointToken
 from sketchify.policy.token_learner import TokenLearner
 from sketchify.policy.transformer import DecoderTransformer, rt1_attention_mask
 
@@ -51,6 +52,9 @@ class PolicyNetwork(nn.Module):
         )
         self.to_tokens = nn.Conv2d(self.efficientnet.out_channels, cfg.d_model, 1)
         self.token_learner = TokenLearner(cfg.d_model, cfg.tokens_per_frame)
+        self.keypoint_token = (
+            KeypointToken(self.efficientnet.tap_channels, cfg.keypoints, cfg.d_model) if cfg.keypoints else None
+        )
         self.state_token = None
         if cfg.state_dim:
             self.state_token = nn.Sequential(
@@ -102,9 +106,11 @@ class PolicyNetwork(nn.Module):
         if cfg.coord_channels:
             x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
         x = x.contiguous(memory_format=self.memory_format)
-        features = self.efficientnet(x, cond)  # (B*D, C, h, w)
+        features, fine = self.efficientnet.forward_tap(x, cond)  # (B*D, C, h, w), (B*D, C8, H/8, W/8)
         tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
-        tokens = tokens.view(b, d, cfg.tokens_per_frame, cfg.d_model)
+        if self.keypoint_token is not None:
+            tokens = torch.cat([tokens, self.keypoint_token(fine)[:, None]], dim=1)  # (B*D, S + 1, d_model)
+        tokens = tokens.view(b, d, -1, cfg.d_model)
         if self.state_token is None:
             return tokens
         if state is None or state.shape != (b, d, cfg.state_dim):

@@ -10,7 +10,6 @@ each shard; ``failures.jsonl`` is the shards' failures in shard order, so it is 
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -256,14 +255,7 @@ def _new_manifest(
 def _progress(config: RelabelConfig, shards: list[ShardPlan], kept: Mapping[str, Any]) -> Any:
     if not config.progress:
         return None
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    bar = tqdm(
-        total=sum(s.episodes for s in shards),
-        unit="ep",
-        desc=f"relabel ({config.engine})",
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
-    bar.update(sum(s.episodes for s in shards if s.name in kept))
-    return bar
+    done = sum(s.episodes for s in shards if s.name in kept)
+    return bar(sum(s.episodes for s in shards), f"relabel ({config.engine})", "ep", initial=done)

@@ -285,11 +285,11 @@ def translate_goals(translator: Any | None, samples: Iterable[Any]) -> list[np.n
     samples = list(samples)
     if translator is None:
         return [None] * len(samples)
-    from tqdm import tqdm
+    from sketchify.progress import bar as progress_bar
 
     out: list[np.ndarray | None] = []
     step = max(1, int(getattr(translator, "batch_size", 8)))
-    bar = tqdm(total=len(samples), desc="T(goal)", unit="goal", disable=len(samples) <= step)
+    bar = progress_bar(len(samples), "T(goal)", "goal", enabled=len(samples) > step)
     for i in range(0, len(samples), step):
         chunk = samples[i : i + step]
         out.extend(translator.translate([s.goal_rgb() for s in chunk]))

@@ -30,7 +30,7 @@ import numpy as np
 
 from sketchify.sim.errors import SceneError, SimError
 from sketchify.sim.scene import TASKS, Scene, build_world, sample_scene
-from sketchify.sim.skills import Perturbation, rollout
+from sketchify.sim.skills import Perturbation, carry_start, rollout
 from sketchify.sim.world import CONTROL_HZ, DRAWERS, JOINT_NAMES, World
 
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
@@ -48,6 +48,14 @@ TOPICS = {
 # Where a wide start puts the hand (world x, y, z of the point between the fingertips): over the
 # whole counter, at least 5 cm above the tallest catalogue item (a 17 cm bottle).
 WIDE_START = ((0.22, 0.58), (-0.42, 0.06), (0.22, 0.42))
+# Where a near start puts it: low beside the target, past the reach of its fingers (its
+# footprint radius plus NEAR_START_GAP metres away) and clear of every other object, at a
+# fingertip height of NEAR_START_Z. It is where a policy that misjudges the last centimetres
+# ends up (closing on the counter a hand's width from the object), and the way out of it is
+# what the funnel expert shows: up the cone and in.
+NEAR_START_GAP = (0.04, 0.12)
+NEAR_START_Z = (0.03, 0.10)
+NEAR_START_CLEAR = 0.06  # m between the hand and any other object's footprint
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,14 @@ class RecordConfig:
     # start: approaches from every side and height, so a policy that drifts off the demonstrated
     # path has seen the way back to the object from there.
     wide_start: float = 0.0
+    # Fraction of episodes whose hand starts low beside the target (NEAR_START_*): recovery from
+    # a near miss. Drawn from the same seeded number as wide_start, so the two never overlap.
+    near_start: float = 0.0
+    # Fraction of episodes recorded from the carry phase on: the expert grasps and lifts the
+    # object unrecorded, the hand is moved a few steps aside (skills.carry_start), and the
+    # recording shows carrying it to the spot and setting it down from there. Its own segment
+    # of the same seeded number as wide_start and near_start.
+    carry_start: float = 0.0
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -76,23 +92,62 @@ class RecordConfig:
         Perturbation(self.noise_m, self.noise_rate, false_close=self.false_close)  # checks them
         if not 0.0 <= self.wide_start <= 1.0:
             raise SimError(f"wide start {self.wide_start}: must be a fraction in [0, 1]")
+        if not 0.0 <= self.near_start <= 1.0 - self.wide_start:
+            raise SimError(f"near start {self.near_start}: must be a fraction in [0, 1 - wide start]")
+        if not 0.0 <= self.carry_start <= 1.0 - self.wide_start - self.near_start:
+            raise SimError(f"carry start {self.carry_start}: must be a fraction in [0, 1 - wide start - near start]")
 
     def start(self, scene: Scene, seed: int) -> Scene:
         """``scene``, or with ``wide_start`` of the seeds its hand moved to a seeded spot of
-        WIDE_START (a down-facing hand only: the drawer skills start facing the cabinet)."""
-        if self.wide_start <= 0.0 or scene.ee_forward:
+        WIDE_START, with ``near_start`` of them low beside the target (a down-facing hand only:
+        the drawer skills start facing the cabinet)."""
+        if self.wide_start + self.near_start <= 0.0 or scene.ee_forward:
             return scene
         rng = np.random.default_rng([seed, 7])
-        if rng.random() >= self.wide_start:
-            return scene
-        ee = tuple(float(rng.uniform(lo, hi)) for lo, hi in WIDE_START)
-        return dataclasses.replace(scene, ee_start=ee)
+        u = rng.random()
+        if u < self.wide_start:
+            ee = tuple(float(rng.uniform(lo, hi)) for lo, hi in WIDE_START)
+            return dataclasses.replace(scene, ee_start=ee)
+        if u < self.wide_start + self.near_start:
+            near = near_start(scene, rng)
+            return scene if near is None else dataclasses.replace(scene, ee_start=near)
+        return scene
+
+    def carries(self, scene: Scene, seed: int) -> bool:
+        """Whether the episode of ``seed`` is recorded from its carry phase (move_near only: the
+        skill whose plan has one on the counter)."""
+        if self.carry_start <= 0.0 or scene.task != "move_near":
+            return False
+        u = float(np.random.default_rng([seed, 7]).random())
+        lo = self.wide_start + self.near_start
+        return lo <= u < lo + self.carry_start
 
     def perturbation(self, seed: int) -> Perturbation | None:
         """The DART noise and false closes of the episode of ``seed`` (None without either)."""
         if self.noise_m <= 0 and self.false_close <= 0:
             return None
         return Perturbation(self.noise_m, self.noise_rate, seed, false_close=self.false_close)
+
+
+def near_start(scene: Scene, rng: np.random.Generator, tries: int = 24) -> tuple[float, float, float] | None:
+    """A seeded hand position low beside ``scene``'s target on the counter (NEAR_START_*), or
+    None when the target is not on the counter or no direction around it is clear."""
+    from sketchify.sim.catalogue import item
+
+    if scene.target is None or scene.placements[scene.target].pose == "drawer":
+        return None
+    target = scene.placements[scene.target]
+    others = [pl for i, pl in enumerate(scene.placements) if i != scene.target and pl.pose != "drawer"]
+    for _ in range(tries):
+        angle = float(rng.uniform(-np.pi, np.pi))
+        r = item(target.name).radius + float(rng.uniform(*NEAR_START_GAP))
+        x, y = target.x + r * np.cos(angle), target.y + r * np.sin(angle)
+        z = float(rng.uniform(*NEAR_START_Z))
+        inside = WIDE_START[0][0] <= x <= WIDE_START[0][1] and WIDE_START[1][0] <= y <= WIDE_START[1][1]
+        clear = all(np.hypot(x - pl.x, y - pl.y) >= item(pl.name).radius + NEAR_START_CLEAR for pl in others)
+        if inside and clear:
+            return float(x), float(y), z
+    return None
 
 
 @dataclass
@@ -249,7 +304,8 @@ def record_episode(
             timings.encoding += t2 - t1
 
         t_start = time.perf_counter()
-        ok = rollout(scene, world, on_step, config.perturbation(seed))
+        prelude = carry_start(seed) if config.carries(scene, seed) else None
+        ok = rollout(scene, world, on_step, config.perturbation(seed), prelude)
         timings.physics = time.perf_counter() - t_start - timings.rendering - timings.encoding
     finally:
         world.close()

@@ -142,6 +142,7 @@ class Waypoint:
     until: Callable[[], bool] | None = None  # alternative arrival test
     max_steps: int = 25
     speed: float = MAX_DPOS  # m per control step; slow near contact so fingers do not swing
+    name: str = ""  # a phase a recording may start from ("carry": the object in hand, lifted)
 
 
 class Expert:
@@ -317,7 +318,7 @@ def _pick_and_place(
         Waypoint(at, orn, -1, tol=0.006, speed=SLOW),
         Waypoint(at, orn, +1, until=held, wait=1, max_steps=6),
         Waypoint(lambda: _pos(world, obj) * (1, 1, 0) + (0, 0, top), orn, +1, tol=0.03),
-        Waypoint(carry, orn, +1, tol=0.008),
+        Waypoint(carry, orn, +1, tol=0.008, name="carry"),
         Waypoint(over_spot(0.04), orn, +1, tol=0.008),
         Waypoint(over_spot(0.002), orn, +1, until=landed, speed=0.012, max_steps=12),
         Waypoint(lambda: world.ee_pose()[0], orn, -1, until=lambda: _released(world), wait=1, max_steps=5),
@@ -489,6 +490,45 @@ def _withdraw(world: World, forward: bool, gripper: float) -> list[Waypoint]:
     ]
 
 
+# A carry start's detour: a few full-speed steps in a seeded direction at carry height, kept over
+# the counter (x, y bounds), before the recording begins.
+DETOUR_STEPS = (2, 7)
+DETOUR_BOX = ((0.22, 0.58), (-0.42, 0.06))
+
+
+def carry_start(seed: int) -> Callable[[World, Expert], bool]:
+    """A prelude for ``rollout``: the expert grasps and lifts the object unrecorded, then the hand
+    (holding it) is moved a few steps in a seeded direction. The recording starts there, with
+    the object in hand away from the expert's own path: demonstrations of carrying it to its
+    spot from anywhere and setting it down, which an episode from the start shows only once
+    and from one side. False when the expert did not reach its carry phase holding the object."""
+    rng = np.random.default_rng([seed, 0xCA77])
+
+    def prelude(world: World, expert: Expert) -> bool:
+        for _ in range(MAX_STEPS):
+            if expert.index < len(expert.plan) and expert.plan[expert.index].name == "carry":
+                break
+            action = expert.act()
+            if expert.done:
+                return False
+            world.apply(action)
+        else:
+            return False
+        heading = float(rng.uniform(-math.pi, math.pi))
+        step = np.array([math.cos(heading), math.sin(heading), 0.0]) * MAX_DPOS
+        for _ in range(int(rng.integers(*DETOUR_STEPS))):
+            nxt = world.ee_pose()[0] + step
+            if not (DETOUR_BOX[0][0] <= nxt[0] <= DETOUR_BOX[0][1] and DETOUR_BOX[1][0] <= nxt[1] <= DETOUR_BOX[1][1]):
+                break
+            action = np.zeros(len(ACTION_NAMES), np.float32)
+            action[:3], action[6] = step, 1.0
+            world.apply(action)
+        expert.spent = expert.waited = 0  # the carry waypoint's step budget starts now
+        return world.held() is not None
+
+    return prelude
+
+
 def make_expert(scene: Scene, world: World) -> Expert:
     """The skill's scripted plan, ending with the arm withdrawn to its home pose."""
     task = scene.task
@@ -577,14 +617,18 @@ class Perturbation:
 
 
 def rollout(scene: Scene, world: World, on_step: Callable[[int, np.ndarray], None] | None = None,
-            perturbation: Perturbation | None = None) -> bool:
+            perturbation: Perturbation | None = None,
+            prelude: Callable[[World, Expert], bool] | None = None) -> bool:
     """Run the expert to its terminating step (or MAX_STEPS); True when the skill succeeded.
 
     ``on_step(t, action)`` is called before each action is applied, while the world shows the
     observation the action was chosen from (the recorder renders there); ``action`` is the
-    expert's own, also when ``perturbation`` changes what is executed.
+    expert's own, also when ``perturbation`` changes what is executed. ``prelude(world, expert)``
+    runs first, unrecorded (``carry_start``); False from it fails the episode.
     """
     expert = make_expert(scene, world)
+    if prelude is not None and not prelude(world, expert):
+        return False
     execute = None if perturbation is None else perturbation.executor()
     previous = None
     for t in range(MAX_STEPS):

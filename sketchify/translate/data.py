@@ -381,6 +381,6 @@ def load_heldout(pairs: Sequence[Pair], size: int, progress: bool = False) -> li
 def _progress(items: Sequence, enabled: bool, desc: str):
     if not enabled or len(items) < 50:
         return items
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(items, desc=desc, unit="pair", leave=False)
+    return bar(len(items), desc, "pair", iterable=items, leave=False)

@@ -30,7 +30,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -187,10 +186,9 @@ def label_frames(cfg: DistillConfig, teacher: Translator, progress: bool = False
 
 
 def _bar(enabled: bool, total: int, desc: str, unit: str) -> Any:
-    """A tqdm bar on stderr, or one that shows nothing."""
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, disable=not enabled)
+    return bar(total, desc, unit, enabled=enabled)
 
 
 def split(names: Sequence[str], fraction: float) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,6 @@ import dataclasses
 import json
 import logging
 import math
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -359,10 +358,9 @@ def _autocast(device: torch.device, dtype: torch.dtype | None):
 
 
 def _progress_bar(start: int, total: int, enabled: bool):
-    from tqdm import tqdm
+    from sketchify.progress import bar
 
-    return tqdm(total=total, initial=start, unit="step", desc="finetune-gan", file=sys.stderr,
-                disable=not enabled, dynamic_ncols=True)
+    return bar(total, "finetune-gan", "step", enabled=enabled, initial=start)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,50 @@
+"""Spatial-softmax keypoints: a token that says where things are, finer than TokenLearner's map."""
+
+import pytest
+import torch
+
+from sketchify.policy.config import PolicyConfig, resolve_config
+from sketchify.policy.errors import PolicyError
+from sketchify.policy.keypoints import KeypointToken
+from sketchify.policy.network import PolicyNetwork
+
+
+def _dots(n: int, side: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images (N, 1, side, side) of one bright pixel on noise, and its (x, y) in [-1, 1]."""
+    images = 0.1 * torch.randn(n, 1, side, side, generator=generator)
+    where = torch.randint(0, side, (n, 2), generator=generator)
+    images[torch.arange(n), 0, where[:, 1], where[:, 0]] = 1.0
+    return images, where.float() / (side - 1) * 2 - 1
+
+
+def test_keypoint_follows_a_dot_it_learned_to_find():
+    torch.manual_seed(0)
+    head = KeypointToken(channels=1, keypoints=1, d_model=8)
+    g = torch.Generator().manual_seed(0)
+    test_images, test_where = _dots(64, 10, g)
+    before = (head.points(test_images)[:, 0] - test_where).norm(dim=1).mean().item()
+    opt = torch.optim.Adam(head.parameters(), lr=0.03)
+    for _ in range(150):
+        images, where = _dots(32, 10, g)
+        loss = (head.points(images)[:, 0] - where).pow(2).sum(1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = (head.points(test_images)[:, 0] - test_where).norm(dim=1).mean().item()
+    # Held-out dots located to within a third of a cell (a cell is 2/9 wide) from ~0.75 at start.
+    assert before > 0.5 and after < 0.08, (before, after)
+
+
+def test_policy_with_keypoints_has_one_more_token_per_frame():
+    plain = resolve_config("sim", history=2, image_size=64, action_dim=3)
+    with_points = resolve_config("sim", history=2, image_size=64, action_dim=3, keypoints=8)
+    assert with_points.frame_tokens == plain.frame_tokens + 1
+    net = PolicyNetwork(with_points)
+    frames = torch.randint(0, 256, (2, 2, 64, 64, 3), dtype=torch.uint8)
+    goal = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    assert net.encode(frames, goal).shape == (2, 2, with_points.frame_tokens, with_points.d_model)
+    assert net(frames, goal).shape == (2, 2, 4 * 3, with_points.action_bins)
+    # An older checkpoint's config (no key) has none; a negative count is refused.
+    assert PolicyConfig.from_dict({"goal": "sketch"}).keypoints == 0
+    with pytest.raises(PolicyError, match="keypoints = -2"):
+        PolicyConfig(keypoints=-2)
