@@ -113,6 +113,8 @@ class TrainConfig:
             bad("image_size", "must be at least 32 (or 0 for the preset's)")
         if self.label_sigma < 0:
             bad("label_sigma", "must not be negative")
+        if self.keypoints < -1:
+            bad("keypoints", "must be >= 0, or -1 for the preset's")
         if self.batch_size < 0 or self.lr < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             bad("batch_size" if self.batch_size < 0 else "lr", "must not be negative")
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from sketchify.sim.errors import SceneError, SimError
 from sketchify.sim.scene import TASKS, Scene, build_world, sample_scene
-from sketchify.sim.skills import Perturbation, carry_start, rollout
+from sketchify.sim.skills import COUNTER_XY, Perturbation, carry_start, over_counter, rollout
 from sketchify.sim.world import CONTROL_HZ, DRAWERS, JOINT_NAMES, World
 
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
@@ -47,7 +47,7 @@ TOPICS = {
 
 # Where a wide start puts the hand (world x, y, z of the point between the fingertips): over the
 # whole counter, at least 5 cm above the tallest catalogue item (a 17 cm bottle).
-WIDE_START = ((0.22, 0.58), (-0.42, 0.06), (0.22, 0.42))
+WIDE_START = (*COUNTER_XY, (0.22, 0.42))
 # Where a near start puts it: low beside the target, past the reach of its fingers (its
 # footprint radius plus NEAR_START_GAP metres away) and clear of every other object, at a
 # fingertip height of NEAR_START_Z. It is where a policy that misjudges the last centimetres
@@ -101,14 +101,13 @@ class RecordConfig:
         """``scene``, or with ``wide_start`` of the seeds its hand moved to a seeded spot of
         WIDE_START, with ``near_start`` of them low beside the target (a down-facing hand only:
         the drawer skills start facing the cabinet)."""
-        if self.wide_start + self.near_start <= 0.0 or scene.ee_forward:
+        if scene.ee_forward:
             return scene
-        rng = np.random.default_rng([seed, 7])
-        u = rng.random()
-        if u < self.wide_start:
+        kind, rng = self._start_kind(seed)
+        if kind == "wide":
             ee = tuple(float(rng.uniform(lo, hi)) for lo, hi in WIDE_START)
             return dataclasses.replace(scene, ee_start=ee)
-        if u < self.wide_start + self.near_start:
+        if kind == "near":
             near = near_start(scene, rng)
             return scene if near is None else dataclasses.replace(scene, ee_start=near)
         return scene
@@ -116,11 +115,19 @@ class RecordConfig:
     def carries(self, scene: Scene, seed: int) -> bool:
         """Whether the episode of ``seed`` is recorded from its carry phase (move_near only: the
         skill whose plan has one on the counter)."""
-        if self.carry_start <= 0.0 or scene.task != "move_near":
-            return False
-        u = float(np.random.default_rng([seed, 7]).random())
-        lo = self.wide_start + self.near_start
-        return lo <= u < lo + self.carry_start
+        return scene.task == "move_near" and self._start_kind(seed)[0] == "carry"
+
+    def _start_kind(self, seed: int) -> tuple[str, np.random.Generator]:
+        """"wide", "near", "carry" or "own" for the episode of ``seed``: the segment of
+        [wide | near | carry | own] its one seeded number falls in, and the generator that drew
+        it (the start's position is drawn from it next)."""
+        rng = np.random.default_rng([seed, 7])
+        u = rng.random()
+        for kind, edge in (("wide", self.wide_start), ("near", self.wide_start + self.near_start),
+                           ("carry", self.wide_start + self.near_start + self.carry_start)):
+            if u < edge:
+                return kind, rng
+        return "own", rng
 
     def perturbation(self, seed: int) -> Perturbation | None:
         """The DART noise and false closes of the episode of ``seed`` (None without either)."""
@@ -137,15 +144,14 @@ def near_start(scene: Scene, rng: np.random.Generator, tries: int = 24) -> tuple
     if scene.target is None or scene.placements[scene.target].pose == "drawer":
         return None
     target = scene.placements[scene.target]
-    others = [pl for i, pl in enumerate(scene.placements) if i != scene.target and pl.pose != "drawer"]
+    others = [(pl.x, pl.y, item(pl.name).radius + NEAR_START_CLEAR)
+              for i, pl in enumerate(scene.placements) if i != scene.target and pl.pose != "drawer"]
     for _ in range(tries):
         angle = float(rng.uniform(-np.pi, np.pi))
         r = item(target.name).radius + float(rng.uniform(*NEAR_START_GAP))
         x, y = target.x + r * np.cos(angle), target.y + r * np.sin(angle)
         z = float(rng.uniform(*NEAR_START_Z))
-        inside = WIDE_START[0][0] <= x <= WIDE_START[0][1] and WIDE_START[1][0] <= y <= WIDE_START[1][1]
-        clear = all(np.hypot(x - pl.x, y - pl.y) >= item(pl.name).radius + NEAR_START_CLEAR for pl in others)
-        if inside and clear:
+        if over_counter(x, y) and all(np.hypot(x - ox, y - oy) >= keep for ox, oy, keep in others):
             return float(x), float(y), z
     return None
 

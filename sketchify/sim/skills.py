@@ -490,10 +490,17 @@ def _withdraw(world: World, forward: bool, gripper: float) -> list[Waypoint]:
     ]
 
 
+# The counter's x, y bounds for a hand put somewhere on purpose (record.WIDE_START, near starts,
+# a carry start's detour).
+COUNTER_XY = ((0.22, 0.58), (-0.42, 0.06))
 # A carry start's detour: a few full-speed steps in a seeded direction at carry height, kept over
-# the counter (x, y bounds), before the recording begins.
+# the counter, before the recording begins.
 DETOUR_STEPS = (2, 7)
-DETOUR_BOX = ((0.22, 0.58), (-0.42, 0.06))
+
+
+def over_counter(x: float, y: float) -> bool:
+    (x0, x1), (y0, y1) = COUNTER_XY
+    return x0 <= x <= x1 and y0 <= y <= y1
 
 
 def carry_start(seed: int) -> Callable[[World, Expert], bool]:
@@ -518,7 +525,7 @@ def carry_start(seed: int) -> Callable[[World, Expert], bool]:
         step = np.array([math.cos(heading), math.sin(heading), 0.0]) * MAX_DPOS
         for _ in range(int(rng.integers(*DETOUR_STEPS))):
             nxt = world.ee_pose()[0] + step
-            if not (DETOUR_BOX[0][0] <= nxt[0] <= DETOUR_BOX[0][1] and DETOUR_BOX[1][0] <= nxt[1] <= DETOUR_BOX[1][1]):
+            if not over_counter(nxt[0], nxt[1]):
                 break
             action = np.zeros(len(ACTION_NAMES), np.float32)
             action[:3], action[6] = step, 1.0

@@ -48,3 +48,12 @@ def test_policy_with_keypoints_has_one_more_token_per_frame():
     assert PolicyConfig.from_dict({"goal": "sketch"}).keypoints == 0
     with pytest.raises(PolicyError, match="keypoints = -2"):
         PolicyConfig(keypoints=-2)
+
+
+def test_train_policy_refuses_a_negative_keypoint_count_other_than_the_presets(tmp_path, capsys):
+    from sketchify.cli import main
+
+    # -1 means "the preset's"; -2 used to train silently as -1.
+    code = main(["train-policy", "--shards", str(tmp_path), "--out", str(tmp_path / "run"), "--keypoints", "-2"])
+    assert code != 0
+    assert "keypoints = -2" in capsys.readouterr().err
