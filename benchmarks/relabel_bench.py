@@ -4,7 +4,9 @@ On generated recordings (default 200 episodes x 40 frames of 256x256 JPEG, plain
 with the same scene as examples/make_examples.py), for each engine and worker count this prints,
 every column measured here:
 
-- ``wall``: the whole job in a fresh process (interpreter, imports, plan, workers, T, shards);
+- ``wall``: the whole job in a fresh process (interpreter, imports, plan, workers, T, shards),
+  the fastest of ``--repeat`` runs (3), for every worker count alike; stdout and stderr are
+  piped, so a child process still holding them after the job counts;
 - ``startT``: the same for a one-episode input, the first recording whose goal needs T (torch
   imported, T loaded): what a run costs before it does any work, and what any job of many
   episodes pays before its workers run;
@@ -20,7 +22,8 @@ every column measured here:
 - ``rss/worker``: the peak RSS of the largest process that ran parts (the main process with one
   local worker).
 
-Last, per engine, the throughput of each worker count over one worker's (the issue's ">= 1.8x").
+Last, per engine, the throughput of each worker count over one worker's (the issue's ">= 1.8x"),
+and whether every run (each engine, worker count and repeat) wrote the same shard bytes.
 
 With ``--big-mb N`` it also relabels one recording of about N MB (large noise frames) with 1 and
 2 workers and prints the peak RSS per worker.
@@ -235,6 +238,8 @@ def relabel_run(data: Path, out: Path, workers: int, engine: str, args: argparse
         raise SystemExit(f"relabel ({engine}, {workers} workers) failed:\n{proc.stderr}")
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["wall"] = wall
+    manifest = json.loads((out / "manifest.json").read_text())
+    result["shards"] = [(e["name"], e["sha256"]) for e in manifest["shards"]]  # the bytes made
     return result
 
 
@@ -258,7 +263,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker (relabel --threads)")
     p.add_argument("--data", type=Path, default=None, help="keep/reuse generated recordings here")
     p.add_argument("--big-mb", type=int, default=0, help="also relabel one recording of this many MB")
-    p.add_argument("--repeat", type=int, default=1, help="runs per row (the fastest is printed)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="relabel runs per row, the fastest printed (default 3: two shared cores are noisy)")
     p.add_argument("--plan", type=int, default=0, help="also time planning of this many recordings")
     return p
 
@@ -311,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
         print("engine workers procs  wall_s  startT_s  start0_s  ep/s  frames/s  frames/s>start  io_s   T_s  "
               "bound_s  wall/bound  rss/worker_MB")  # fmt: skip
         walls: dict[tuple[str, int], float] = {}
+        made: dict[tuple[str, int, int], list] = {}  # each run's shards (name, sha256)
         for engine in engines:
             for w in counts:
                 io_s = io_floor(paths, w, args.batch_size, tmp / f"io{w}")
@@ -321,11 +328,15 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 runs = [relabel_run(data, tmp / f"out{w}", w, engine, args) for _ in range(args.repeat)]
                 walls[engine, w] = min(r["wall"] for r in runs)
+                made.update({(engine, w, i): r["shards"] for i, r in enumerate(runs)})
                 print(_row(engine, w, runs, starts, io_s, t_s), flush=True)  # type: ignore[arg-type]
                 shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
         for (engine, w), wall in walls.items():
             if w > 1 and (engine, 1) in walls:
                 print(f"# {engine}: {w} workers / 1 worker throughput = {walls[engine, 1] / wall:.2f}x")
+        differ = [run for run, shards in made.items() if shards != next(iter(made.values()))]
+        print(f"# shard bytes (sha256) of all {len(made)} runs: "
+              + ("identical" if not differ else f"DIFFER in {differ}"))  # fmt: skip
         if args.plan:
             _planning(tmp, paths, args.plan)
         if args.big_mb:

@@ -91,7 +91,7 @@ def relabel(config: RelabelConfig) -> RelabelSummary:
         shards = make_plan(recordings, config.pipeline, config.shard_size, config.batch_size)
         inputs = _inputs(shards)
         if not (out / MANIFEST_NAME).exists():  # a fresh run: every part is to do
-            engine.read_ahead(config.pipeline, [p for s in shards for p in s.parts])
+            engine.read_ahead(config.pipeline, config.seed, [p for s in shards for p in s.parts])
         info = engine.describe()
         return _run(config, engine, shards, inputs, info, started)
     finally:

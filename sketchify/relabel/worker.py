@@ -15,12 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from sketchify.episodes.model import Episode
 from sketchify.errors import SketchifyError
 from sketchify.pipeline import Pipeline
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.plan import PartPlan, RecordingPlan, episode_key
-from sketchify.relabel.samples import Failure, GoalFrame, goal_frame, sample_head
+from sketchify.relabel.samples import Failure, GoalFrame, SampleHead, goal_frame, sample_head
 from sketchify.relabel.shard_writer import PartResult, PartWriter, part_name
 from sketchify.shards import shard_name
 
@@ -127,20 +129,22 @@ def run_part(settings: WorkerSettings, part: PartPlan, read_ahead: str | None = 
     Episodes go through T in batches of ``batch_size`` at fixed places in plan order, so the
     batches too are the same on every run, on every engine. ``read_ahead``: a file of
     ``read_part``'s, the part already read (by the local engine's main process while the
-    workers started); it is used up.
+    workers started), with the samples of its goals that need no T already made; it is used up.
     """
     out = Path(settings.out)
     shard = out / shard_name(part.shard)
     failures: list[Failure] = []
     batch = settings.translator.batch_size if settings.translator is not None else 8
-    pending: list[tuple[RecordingPlan, Episode]] = []
+    pending: list[tuple[RecordingPlan, Episode, Made | None]] = []
     if read_ahead is not None:
         episodes = _replay(part, read_ahead, failures)
     else:
-        episodes = ((rec, ep) for rec in part.recordings for ep in read_episodes(rec, settings.pipeline, failures))
+        episodes = (
+            (rec, ep, None) for rec in part.recordings for ep in read_episodes(rec, settings.pipeline, failures)
+        )
     with PartWriter(out / part_name(shard.name, part.index), shard) as writer:
-        for rec, ep in episodes:
-            pending.append((rec, ep))
+        for episode in episodes:
+            pending.append(episode)
             if len(pending) == batch:
                 _write_batch(settings, pending, writer, failures)
         _write_batch(settings, pending, writer, failures)
@@ -156,34 +160,62 @@ def run_part(settings: WorkerSettings, part: PartPlan, read_ahead: str | None = 
     )
 
 
-# A part read ahead: its episodes (recording index, episode) and read failures, in the order
-# the reader gave them, so that replaying it appends failures exactly where reading would.
-ReadEvent = tuple[int, Episode] | Failure
+# What was made of an episode before T ran: its sample, or the failure to make it.
+Made = SampleHead | Failure
 
 
-def read_part(part: PartPlan, pipeline: Pipeline) -> list[ReadEvent]:
-    """What ``run_part`` reads for ``part``, frames in memory (for small recordings only)."""
-    events: list[ReadEvent] = []
+@dataclass(frozen=True)
+class ReadAhead:
+    """A part read ahead: its episodes (recording index, episode, the sample made of it if its
+    goal needs no T) and read failures, in the order the reader gave them, so that replaying it
+    appends failures exactly where reading would. The samples' ``translator_sha256`` is left
+    for the worker to fill in (T is described after the read-ahead)."""
+
+    events: list[tuple[int, Episode, Made | None] | Failure]
+
+
+def read_part(part: PartPlan, pipeline: Pipeline, seed: int) -> ReadAhead:
+    """What ``run_part`` reads for ``part``, frames in memory (for small recordings only), and
+    the samples of the goals that need no T: all of a part's work that can be done before torch
+    is imported."""
+    events: list[tuple[int, Episode, Made | None] | Failure] = []
     failures: list[Failure] = []
     for k, rec in enumerate(part.recordings):
         for ep in read_episodes(rec, pipeline, failures, spill=False):
             events.extend(failures)  # those met before this episode was yielded
             failures.clear()
-            events.append((k, ep))
+            events.append((k, ep, _make_without_t(rec, ep, pipeline, seed)))
         events.extend(failures)
         failures.clear()
-    return events
+    return ReadAhead(events)
 
 
-def _replay(part: PartPlan, path: str, failures: list[Failure]) -> Iterator[tuple[RecordingPlan, Episode]]:
+def _make_without_t(rec: RecordingPlan, ep: Episode, pipeline: Pipeline, seed: int) -> Made | None:
+    """The sample of an episode whose goal needs no T (None: it does, or its goal frame fails,
+    which the worker reports in its place)."""
+    import cv2
+
+    from sketchify.relabel.augment import choose_kind, needs_translator
+
+    key = episode_key(rec, ep.id)
+    if needs_translator(choose_kind(seed, key, pipeline.goal.mix)):
+        return None
+    try:
+        g = goal_frame(rec.path, key, ep, pipeline)
+    except (SketchifyError, ValueError, cv2.error):
+        return None
+    return _make(g, None, pipeline, seed, None)
+
+
+def _replay(part: PartPlan, path: str, failures: list[Failure]) -> Iterator[tuple[RecordingPlan, Episode, Made | None]]:
     with open(path, "rb") as f:
-        events: list[ReadEvent] = pickle.load(f)  # written by this job's main process
+        ahead: ReadAhead = pickle.load(f)  # written by this job's main process
     os.unlink(path)
-    for event in events:
+    for event in ahead.events:
         if isinstance(event, Failure):
             failures.append(event)
         else:
-            yield part.recordings[event[0]], event[1]
+            yield part.recordings[event[0]], event[1], event[2]
 
 
 def _peak_rss_kb() -> int:
@@ -196,29 +228,33 @@ def _peak_rss_kb() -> int:
 
 def _write_batch(
     settings: WorkerSettings,
-    pending: list[tuple[RecordingPlan, Episode]],
+    pending: list[tuple[RecordingPlan, Episode, Made | None]],
     writer: PartWriter,
     failures: list[Failure],
 ) -> None:
     """A sample (or a failure) per episode of ``pending``, in order; the goals that need T go
-    through it in one call."""
+    through it in one call. An episode read ahead may come with its sample made (its goal needs
+    no T): it is used as made, so both ways give the same bytes and failures."""
     import cv2
 
-    from sketchify.relabel.augment import choose_kind, make_goal, needs_translator
+    from sketchify.relabel.augment import choose_kind, needs_translator
 
     pipe, seed = settings.pipeline, settings.seed
-    goals: list[GoalFrame] = []
-    for rec, ep in pending:
+    goals: list[tuple[str, GoalFrame | None, Made | None]] = []  # key, goal frame or made
+    for rec, ep, made in pending:
         key = episode_key(rec, ep.id)
-        if key in writer.keys or any(g.key == key for g in goals):
+        if key in writer.keys or any(k == key for k, _, _ in goals):
             failures.append(Failure(rec.path, ep.id, f"duplicate sample key {key!r}"))
             continue
+        if made is not None:  # its goal frame was made: it decodes
+            goals.append((key, None, made))
+            continue
         try:
-            goals.append(goal_frame(rec.path, key, ep, pipe))
+            goals.append((key, goal_frame(rec.path, key, ep, pipe), None))
         except (SketchifyError, ValueError, cv2.error) as err:
             failures.append(Failure.of(rec.path, ep.id, err))
     pending.clear()
-    wanted = [g for g in goals if needs_translator(choose_kind(seed, g.key, pipe.goal.mix))]
+    wanted = [g for _, g, _ in goals if g is not None and needs_translator(choose_kind(seed, g.key, pipe.goal.mix))]
     sketches = {}
     if wanted:
         assert settings.translator is not None, "a goal needs T but the job loaded none"
@@ -227,14 +263,30 @@ def _write_batch(
             raise RelabelError(f"{t.checkpoint.path}: translator changed while relabelling; rerun")
         lines = t.translate([g.rgb for g in wanted])
         sketches = {g.key: s for g, s in zip(wanted, lines, strict=True)}  # (H, W) uint8
-    for g in goals:
-        try:
-            goal = make_goal(g.rgb, sketches.get(g.key), seed, g.key, pipe.goal, pipe.augment)
-            head = sample_head(g, goal, pipe, seed, settings.translator_sha256)
-        except (SketchifyError, ValueError, cv2.error) as err:
-            failures.append(Failure.of(g.path, g.episode.id, err))
-            continue
-        writer.write(head)
+    sha = settings.translator_sha256
+    for key, g, made in goals:
+        if made is None:
+            assert g is not None
+            made = _make(g, sketches.get(key), pipe, seed, sha)
+        elif isinstance(made, SampleHead):  # made before T was described
+            made = dataclasses.replace(made, meta={**made.meta, "translator_sha256": sha})
+        if isinstance(made, Failure):
+            failures.append(made)
+        else:
+            writer.write(made)
+
+
+def _make(g: GoalFrame, sketch: np.ndarray | None, pipe: Pipeline, seed: int, sha: str | None) -> Made:
+    """A(goal) and the sample around it, or the failure to make them."""
+    import cv2
+
+    from sketchify.relabel.augment import make_goal
+
+    try:
+        goal = make_goal(g.rgb, sketch, seed, g.key, pipe.goal, pipe.augment)
+        return sample_head(g, goal, pipe, seed, sha)
+    except (SketchifyError, ValueError, cv2.error) as err:
+        return Failure.of(g.path, g.episode.id, err)
 
 
 def read_episodes(

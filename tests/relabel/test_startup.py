@@ -158,18 +158,21 @@ def test_a_part_read_ahead_gives_the_bytes_and_failures_of_one_read_by_its_worke
     live, ahead = tmp_path / "live", tmp_path / "ahead"
     for out in (live, ahead):
         out.mkdir()
-    failed = []
+    failed, made = [], 0
     for part in parts:
         a = run_part(_settings(live, tiny_translator), part)
         failed += [f.path for f in a.failures]
         path = tmp_path / f"part{part.shard}.{part.index}.pickle"
-        path.write_bytes(pickle.dumps(read_part(part, Pipeline())))
+        read = read_part(part, Pipeline(), 0)
+        made += sum(1 for e in read.events if isinstance(e, tuple) and e[2] is not None)
+        path.write_bytes(pickle.dumps(read))
         b = run_part(_settings(ahead, tiny_translator), part, str(path))
         assert not path.exists()  # used up
         assert dataclasses.replace(a, peak_rss_kb=0) == dataclasses.replace(b, peak_rss_kb=0)
         name = part_name(f"shard-{part.shard:06d}.tar", part.index)
         assert (live / name).read_bytes() == (ahead / name).read_bytes()
     assert failed == [str(six_recordings / "ep1.bag")]
+    assert made > 0  # samples whose goal needs no T were made ahead, and written as made
 
 
 def test_pool_with_every_part_read_ahead_is_byte_identical(six_recordings, tmp_path, tiny_translator):
@@ -190,7 +193,7 @@ def test_pool_with_every_part_read_ahead_is_byte_identical(six_recordings, tmp_p
         engine = LocalEngine(TranslatorSpec(str(tiny_translator), "auto", 1, 1), workers)
         try:
             engine._workers_up = lambda: False  # the first worker never up: every part is read here
-            engine.read_ahead(Pipeline(), parts)
+            engine.read_ahead(Pipeline(), 0, parts)
             # ROS 2 bags are directories: their parts are left to the workers
             files = sum(all(Path(r.path).is_file() for r in p.recordings) for p in parts)
             assert 0 < files < len(parts)

@@ -1,7 +1,7 @@
 """Engines: where the parts of a plan run. One small interface, two engines.
 
 ``Engine.describe()`` loads T in a worker and says what it is (sha256, resolved precision);
-``Engine.read_ahead(pipeline, parts)`` may read parts before the workers run (local: while
+``Engine.read_ahead(pipeline, seed, parts)`` may read parts before the workers run (local: while
 they start);
 ``Engine.run(settings, parts)`` yields one ``PartResult`` per part as parts finish, in any
 order; ``close()`` stops the workers. Engines start their workers when made, so the workers'
@@ -29,7 +29,7 @@ class Engine(Protocol):
 
     def describe(self) -> TranslatorInfo: ...
 
-    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None: ...
+    def read_ahead(self, pipeline: Pipeline, seed: int, parts: Sequence[PartPlan]) -> None: ...
 
     def run(self, settings: WorkerSettings, parts: Sequence[PartPlan]) -> Iterator[PartResult]: ...
 

@@ -25,6 +25,8 @@ if TYPE_CHECKING:
     from sketchify.relabel.config import RelabelConfig
 
 PRELOAD = ("sketchify.relabel.worker", "sketchify.episodes", "sketchify.relabel.augment")
+TORCH_PRELOAD = ("torch", "sketchify.translate.translator")
+_BEGIN, _END = "sketchify.relabel.engines._preload_begin", "sketchify.relabel.engines._preload_end"
 
 
 def context(with_torch: bool) -> Any:
@@ -34,7 +36,11 @@ def context(with_torch: bool) -> Any:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([*PRELOAD, "torch"] if with_torch else list(PRELOAD))
+    # T's modules too: each worker would otherwise import them itself (compiling them from
+    # source where no bytecode is cached, e.g. PYTHONDONTWRITEBYTECODE), on the cores it shares
+    modules = [*PRELOAD, *TORCH_PRELOAD] if with_torch else list(PRELOAD)
+    # imported in order: the collector off while they import, their heap frozen after
+    ctx.set_forkserver_preload([_BEGIN, *modules, _END])
     return ctx
 
 

@@ -18,6 +18,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -49,6 +50,8 @@ class LocalEngine:
         # A worker that dies (killed, out of memory) stops the job (sketchify/pools.py).
         self._pool: ProcessPoolExecutor | None = None
         self._described: list[Future] = []
+        self._starter: threading.Thread | None = None
+        self._start_error: BaseException | None = None
         self._read: dict[tuple[int, int], str] = {}  # parts read ahead: (shard, index) -> file
         self._read_dir: str | None = None
         if workers == 1:
@@ -57,24 +60,47 @@ class LocalEngine:
             ctx = forkserver.context(spec is not None)
             self._pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
                                              initargs=(spec,))
-            # One call per worker starts them all now (the executor starts forkserver workers
-            # on demand), so each loads T while this process plans; the first answer says the
-            # workers run.
+            # One call per worker starts them all (the executor starts forkserver workers on
+            # demand), so each loads T while this process plans and reads ahead; the first
+            # answer says the workers run. From a thread: starting a forkserver worker waits
+            # until the forkserver has imported torch (a second or more), and this process
+            # has reading to do meanwhile.
+            self._starter = threading.Thread(target=self._start_workers, name="sketchify-workers",
+                                             daemon=True)
+            self._starter.start()
+
+    def _start_workers(self) -> None:
+        assert self._pool is not None
+        try:
+            self._described = submit_all(self._pool, describe_translator, [(self.spec,)] * self.workers)
+        except BaseException as err:  # re-raised by describe(), in the main thread
+            self._start_error = err
+
+    def _started(self) -> list[Future]:
+        """The workers' first calls, once they are all submitted (re-raises a failed start)."""
+        if self._starter is not None:
+            self._starter.join()
+            self._starter = None
+        if self._start_error is not None:
             with _worker_deaths():
-                self._described = submit_all(self._pool, describe_translator, [(spec,)] * workers)
+                raise self._start_error
+        return self._described
 
     def describe(self) -> TranslatorInfo:
         if self._pool is None:  # in-process: torch only once a goal needs T
             return (self.spec and header_info(self.spec)) or describe_translator(self.spec)
-        done, _ = wait(self._described, return_when=FIRST_COMPLETED)
+        done, _ = wait(self._started(), return_when=FIRST_COMPLETED)
         with _worker_deaths():
             return next(iter(done)).result()
 
     def _workers_up(self) -> bool:
-        return any(f.done() for f in self._described)
+        if self._starter is not None and self._starter.is_alive():
+            return False
+        return any(f.done() for f in self._described) or self._start_error is not None
 
-    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None:
-        """Until the first worker is up, read parts here, from the plan's end.
+    def read_ahead(self, pipeline: Pipeline, seed: int, parts: Sequence[PartPlan]) -> None:
+        """Until the first worker is up, read parts here, from the plan's end, and make the
+        samples of their goals that need no T.
 
         The forkserver imports torch before it forks a worker (seconds), and this process has
         nothing else to do then: the core it runs on would idle. A worker given such a part
@@ -91,9 +117,9 @@ class LocalEngine:
             if self._read_dir is None:
                 self._read_dir = tempfile.mkdtemp(prefix="sketchify-read-ahead-")
             path = os.path.join(self._read_dir, f"{part.shard:06d}.{part.index:04d}.pickle")
-            events = read_part(part, pipeline)
+            ahead = read_part(part, pipeline, seed)
             with open(path, "wb") as f:
-                pickle.dump(events, f, protocol=pickle.HIGHEST_PROTOCOL)
+                pickle.dump(ahead, f, protocol=pickle.HIGHEST_PROTOCOL)
             self._read[part.shard, part.index] = path
         log.debug("read %d of %d parts before the first worker ran", len(self._read), len(parts))
 
@@ -102,18 +128,26 @@ class LocalEngine:
             for part in parts:
                 yield run_part(settings, part)
             return
+        self._started()
         with _worker_deaths():
             calls = [(settings, p, self._read.get((p.shard, p.index))) for p in parts]
             for future in finished(self._pool, submit_all(self._pool, run_part, calls)):  # as they finish
                 yield future.result()
 
     def close(self) -> None:
+        if self._starter is not None:  # a worker it starts after the kill would be left running
+            self._starter.join()
+            self._starter = None
         pool, self._pool = self._pool, None
         if pool is not None:
             # Kill, not wait: close() runs on errors and Ctrl-C, when a worker may be mid-part
             # (the job removes its temp files).
             kill_workers(pool)
             pool.shutdown(wait=True, cancel_futures=True)
+            # The forkserver would otherwise exit only once this process has, through a whole
+            # interpreter shutdown with torch loaded (~0.4 s), holding this process's stdout and
+            # stderr: a caller that reads them (a pipe, a test, a benchmark) waits for it.
+            forkserver.stop()
         if self._read_dir is not None:
             shutil.rmtree(self._read_dir, ignore_errors=True)
             self._read_dir = None

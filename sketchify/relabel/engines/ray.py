@@ -94,7 +94,7 @@ class RayEngine:
     def describe(self) -> TranslatorInfo:
         return self._get(self._describe.remote(os.getcwd(), self.spec))
 
-    def read_ahead(self, pipeline: Pipeline, parts: Sequence[PartPlan]) -> None:
+    def read_ahead(self, pipeline: Pipeline, seed: int, parts: Sequence[PartPlan]) -> None:
         """Nothing: tasks read their own parts, on whichever node runs them."""
 
     def run(self, settings: WorkerSettings, parts: Sequence[PartPlan]) -> Iterator[PartResult]:
