@@ -26,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stroke-widths", type=int, nargs="+", default=[2, 3],
                         help="one sketch per stroke width, in pixels")
     parser.add_argument("--max-shapes", type=int, default=5, help="most shapes in one image")
+    parser.add_argument("--textured", type=float, default=0.0, metavar="FRACTION",
+                        help="fraction of pairs with textured shapes and background (domain randomisation)")
     parser.add_argument("--layout", choices=("robot", "contour-drawing"), default="robot",
                         help="images/ + sketches/ (robot) or image/ + sketch-rendered/width-5/")
     args = parser.parse_args(argv)
@@ -34,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
 
     names = write_shape_pairs(args.out, args.count, size=args.size, seed=args.seed,
                               stroke_widths=args.stroke_widths, layout=args.layout,
-                              max_shapes=args.max_shapes)
+                              max_shapes=args.max_shapes, textured=args.textured)
     print(f"{args.out}: {len(names)} pairs, {len(args.stroke_widths)} sketch(es) each")
     return 0
 

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pairs.add_argument("--seed", type=int, default=0, help="first seed")
     pairs.add_argument("--distractors", type=int, default=2, help="extra objects per scene (0-9)")
     pairs.add_argument("--image-size", type=int, default=256, help="image side in pixels")
+    pairs.add_argument("--randomize", type=float, default=0.0, metavar="FRACTION",
+                       help="fraction of scenes rendered with domain randomisation: camera, light, "
+                            "textures of every surface and the background, clutter (default 0)")
     scn = sub.add_parser("scenarios", help="write evaluation scenarios (goal image, sketches, states) for inspection")
     scn.add_argument("--out", required=True, help="output directory (one folder per scenario)")
     scn.add_argument("--skill", default="all", help="a skill name, or 'all'")
@@ -125,12 +128,16 @@ def _run_experts(args: argparse.Namespace) -> int:
 def _run_pairs(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from sketchify.errors import UsageError
     from sketchify.sim.sketches import STYLES, write_pairs
 
+    if not 0.0 <= args.randomize <= 1.0:
+        raise UsageError(f"--randomize {args.randomize}: a fraction of the scenes, 0 to 1")
     styles = tuple(STYLES) if args.styles == "all" else tuple(s.strip() for s in args.styles.split(","))
     with _progress(args.episodes, "sim pairs") as bar:
         n = write_pairs(Path(args.out), args.episodes, styles, seed=args.seed, image_size=args.image_size,
-                        distractors=args.distractors, sketches=args.sketches, progress=bar)
+                        distractors=args.distractors, sketches=args.sketches, progress=bar,
+                        randomize=args.randomize)
     print(f"{n} goal images with sketches written to {args.out}")
     return 0
 

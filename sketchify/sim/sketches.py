@@ -149,15 +149,22 @@ def write_png(path: Path, image: np.ndarray) -> None:
     atomic_write_bytes(path, buf.tobytes())
 
 
-def goal_and_sketches(scene: Any, image_size: int, styles: tuple[str, ...], seed: int) -> tuple[bool, np.ndarray, list[np.ndarray]]:
-    """Run the expert on ``scene``; return (success, goal RGB, one sketch per style)."""
+def goal_and_sketches(
+    scene: Any, image_size: int, styles: tuple[str, ...], seed: int, randomize: bool = False
+) -> tuple[bool, np.ndarray, list[np.ndarray]]:
+    """Run the expert on ``scene``; return (success, goal RGB, one sketch per style).
+    ``randomize``: domain randomisation of the picture (``randomized_render``); the sketches
+    are drawn from the same segmentation, so they are the same kind of drawing."""
     from sketchify.sim.scene import build_world
     from sketchify.sim.skills import rollout
 
     world = build_world(scene, image_size)
     try:
         ok = rollout(scene, world)
-        rgb, seg = world.render(segmentation=True)
+        if randomize:
+            rgb, seg = randomized_render(world, np.random.default_rng([seed, 11]))
+        else:
+            rgb, seg = world.render(segmentation=True)
         task_uids = {world.objects[i].uid for i in (scene.target, scene.reference) if i is not None}
         parts, robot = scene_parts(world, task_uids)
     finally:
@@ -169,12 +176,41 @@ def goal_and_sketches(scene: Any, image_size: int, styles: tuple[str, ...], seed
     return ok, rgb, sketches
 
 
+def randomized_render(world: Any, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The goal picture under domain randomisation, and its segmentation: the head camera moved
+    (eye +-8 cm, target +-5 cm, field of view 44-60 deg), the light drawn (direction, colour,
+    ambient / diffuse / specular, shadows), every surface -- counter, floor, cabinet, robot,
+    objects and the background -- retextured over its own shading (``sketchify.textures``),
+    then exposure, contrast, white balance, blur and noise."""
+    from sketchify.sim.world import CAMERA_EYE, CAMERA_FOV, CAMERA_TARGET
+    from sketchify.textures import photometric, retexture
+
+    eye = tuple(float(v) for v in np.asarray(CAMERA_EYE) + rng.uniform(-0.08, 0.08, 3))
+    target = tuple(float(v) for v in np.asarray(CAMERA_TARGET) + rng.uniform(-0.05, 0.05, 3))
+    world.set_camera(eye, target, float(rng.uniform(CAMERA_FOV - 8, CAMERA_FOV + 8)))
+    direction = (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), float(rng.uniform(0.3, 1.5)))
+    light = {
+        "lightDirection": direction,
+        "lightColor": tuple(float(v) for v in rng.uniform(0.8, 1.0, 3)),
+        "lightAmbientCoeff": float(rng.uniform(0.3, 0.8)),
+        "lightDiffuseCoeff": float(rng.uniform(0.3, 0.8)),
+        "lightSpecularCoeff": float(rng.uniform(0.0, 0.5)),
+        "shadow": int(rng.random() < 0.5),
+    }
+    rgb, seg = world.render(segmentation=True, light=light)
+    assert seg is not None
+    rgb = retexture(rgb, seg, sorted(int(v) for v in np.unique(seg)), rng)
+    return photometric(rgb, rng), seg
+
+
 def write_pairs(
     out: Path, episodes: int, styles: tuple[str, ...], seed: int = 0, image_size: int = 256,
-    distractors: int = 2, sketches: int = 0, progress: Any = None,
+    distractors: int = 2, sketches: int = 0, progress: Any = None, randomize: float = 0.0,
 ) -> int:
     """DIR/images/<name>.png and DIR/sketches/<name>_NN.png (finetune-gan's robot layout) for
-    goal states the experts reached; returns the number of images written."""
+    goal states the experts reached; returns the number of images written. ``randomize``: the
+    fraction of scenes rendered with domain randomisation (``randomized_render``), each with
+    0-3 more distractors as clutter; which ones is a seeded draw."""
     from sketchify.sim.errors import SceneError, SimError
     from sketchify.sim.scene import TASKS, sample_scene
 
@@ -186,8 +222,11 @@ def write_pairs(
     written = 0
     for i in range(episodes):
         task, s = TASKS[i % len(TASKS)], seed + i
+        draw = np.random.default_rng([s, 13])
+        randomized = bool(draw.random() < randomize)
+        clutter = min(9, distractors + int(draw.integers(0, 4))) if randomized else distractors
         try:
-            scene = sample_scene(task, s, distractors=distractors)
+            scene = sample_scene(task, s, distractors=clutter)
         except SceneError as err:  # a crowded seed is skipped, like a failed expert
             logging.getLogger("sketchify.sim").warning("%s: %s skipped", err, task)
             if progress is not None:
@@ -195,7 +234,7 @@ def write_pairs(
             continue
         rng = np.random.default_rng([s, 7])
         chosen = styles if sketches <= 0 else tuple(rng.choice(styles, size=sketches, replace=True))
-        ok, rgb, drawn = goal_and_sketches(scene, image_size, chosen, s)
+        ok, rgb, drawn = goal_and_sketches(scene, image_size, chosen, s, randomize=randomized)
         if progress is not None:
             progress.update(1)
         if not ok:

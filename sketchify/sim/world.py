@@ -20,6 +20,7 @@ import tempfile
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -395,14 +396,24 @@ class World:
         return bool(p.getContactPoints(bodyA=a, bodyB=b, physicsClientId=self.client))
 
     # -- camera ---------------------------------------------------------------------------------
-    def render(self, segmentation: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    def set_camera(self, eye: tuple[float, float, float], target: tuple[float, float, float],
+                   fov: float = CAMERA_FOV) -> None:
+        """Move the head camera (domain randomisation; ``project`` follows it)."""
+        c = self.client
+        self._view = p.computeViewMatrix(eye, target, (0, 0, 1), physicsClientId=c)
+        self._proj = p.computeProjectionMatrixFOV(fov, 1.0, 0.05, 4.0, physicsClientId=c)
+
+    def render(self, segmentation: bool = False, light: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """uint8 (H, W, 3) RGB from the head camera, and the int32 (H, W) segmentation buffer
-        (objectUid + ((linkIndex + 1) << 24)) when asked."""
+        (objectUid + ((linkIndex + 1) << 24)) when asked. ``light``: getCameraImage's light
+        arguments (lightDirection, lightColor, the coefficients, shadow) instead of the fixed
+        ones."""
         n = self.image_size
         flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK
+        lighting = {"lightDirection": (0.4, -0.3, 1.0), "shadow": 0, **(light or {})}
         _, _, rgba, _, seg = p.getCameraImage(
-            n, n, self._view, self._proj, renderer=p.ER_TINY_RENDERER, shadow=0,
-            lightDirection=(0.4, -0.3, 1.0), flags=flags, physicsClientId=self.client,
+            n, n, self._view, self._proj, renderer=p.ER_TINY_RENDERER, flags=flags,
+            physicsClientId=self.client, **lighting,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3].copy()
         seg_out = np.asarray(seg, dtype=np.int32).reshape(n, n) if segmentation else None

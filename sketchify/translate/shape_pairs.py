@@ -28,9 +28,12 @@ class ShapePair:
 
 
 def draw_shape_pair(
-    rng: np.random.Generator, size: int = 64, stroke_widths: Sequence[int] = (1, 2), max_shapes: int = 4
+    rng: np.random.Generator, size: int = 64, stroke_widths: Sequence[int] = (1, 2), max_shapes: int = 4,
+    textured: bool = False,
 ) -> ShapePair:
-    """One image and one sketch per stroke width."""
+    """One image and one sketch per stroke width. ``textured``: the background and every shape
+    painted with a procedural texture (``sketchify.textures``) instead of flat colours, whose
+    edges are not outlines, and the picture's light varied."""
     labels = np.zeros((size, size), np.int32)  # 0 = background, k = k-th shape drawn
     image = _background(rng, size)
     for k in range(1, int(rng.integers(1, max_shapes + 1)) + 1):
@@ -39,6 +42,10 @@ def draw_shape_pair(
         colour = rng.integers(0, 256, size=3)
         image[mask > 0] = colour
         labels[mask > 0] = k
+    if textured:
+        from sketchify.textures import photometric, retexture
+
+        image = photometric(retexture(image, labels, sorted(np.unique(labels).tolist()), rng, keep=0.1), rng)
     noise = rng.normal(0, 4, image.shape)  # a little sensor noise: outlines are not pixel jumps
     image = np.clip(image.astype(np.float64) + noise, 0, 255).astype(np.uint8)
     edges = _label_edges(labels)
@@ -100,10 +107,12 @@ def write_shape_pairs(
     stroke_widths: Sequence[int] = (1, 2),
     layout: str = "robot",
     max_shapes: int = 4,
+    textured: float = 0.0,
 ) -> list[str]:
     """Write ``count`` pairs in the robot layout (``images/``, ``sketches/<name>_NN.png``) or the
     Contour Drawing Dataset layout (``image/<name>.jpg``... as PNG, ``sketch-rendered/width-5/``).
 
+    ``textured``: the fraction of pairs drawn textured (``draw_shape_pair``; a seeded draw).
     Returns the pair names.
     """
     if layout == "robot":
@@ -116,7 +125,8 @@ def write_shape_pairs(
     sketch_dir.mkdir(parents=True, exist_ok=True)
     names = []
     for i in range(count):
-        pair = draw_shape_pair(np.random.default_rng([seed, i]), size, stroke_widths, max_shapes)
+        tex = textured > 0 and bool(np.random.default_rng([seed, i, 1]).random() < textured)
+        pair = draw_shape_pair(np.random.default_rng([seed, i]), size, stroke_widths, max_shapes, tex)
         name = f"shapes_{i:05d}"
         _write_png(image_dir / f"{name}{image_ext}", cv2.cvtColor(pair.image, cv2.COLOR_RGB2BGR))
         for k, sketch in enumerate(pair.sketches, start=1):

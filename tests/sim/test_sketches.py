@@ -57,3 +57,24 @@ def test_pairs_layout(tmp_path):
     for name in images:
         stem = name[:-4]
         assert f"{stem}_00.png" in sketches and f"{stem}_01.png" in sketches
+
+
+def test_randomized_pairs_change_the_picture_and_are_seeded(tmp_path):
+    """Domain randomisation (camera, light, textures, clutter) is a seeded draw per scene; the
+    sketch is still drawn from the segmentation: strokes, no texture."""
+    plain, dr, again = tmp_path / "plain", tmp_path / "dr", tmp_path / "again"
+    for out, fraction in ((plain, 0.0), (dr, 1.0), (again, 1.0)):
+        write_pairs(out, 2, LINE_STYLES[:1], seed=0, image_size=48, distractors=0, randomize=fraction)
+    names = sorted(p.name for p in (dr / "images").iterdir())
+    assert names and names == sorted(p.name for p in (again / "images").iterdir())
+    for sub in ("images", "sketches"):
+        for p in (dr / sub).iterdir():
+            assert p.read_bytes() == (again / sub / p.name).read_bytes()
+    import cv2
+
+    for name in set(names) & {p.name for p in (plain / "images").iterdir()}:
+        a = cv2.imread(str(plain / "images" / name)).astype(int)
+        b = cv2.imread(str(dr / "images" / name)).astype(int)
+        assert np.abs(a - b).mean() > 10
+        sketch = cv2.imread(str(dr / "sketches" / f"{name[:-4]}_00.png"), cv2.IMREAD_GRAYSCALE)
+        assert 0 < (sketch < 128).mean() < 0.25  # strokes on white, not a picture

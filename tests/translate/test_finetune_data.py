@@ -186,6 +186,13 @@ def test_weights_mix_sources(tmp_path):
     assert 0.68 < from_b / 400 < 0.82  # 3:1 weights -> 75% from b
 
 
+def test_textured_shape_pairs_change_the_picture_never_the_sketch():
+    plain = draw_shape_pair(np.random.default_rng(3), size=48, stroke_widths=(1, 3))
+    textured = draw_shape_pair(np.random.default_rng(3), size=48, stroke_widths=(1, 3), textured=True)
+    assert np.array_equal(plain.sketches, textured.sketches)  # outlines come from the labels
+    assert np.abs(plain.image.astype(int) - textured.image.astype(int)).mean() > 10
+
+
 def test_shape_pairs_outline_what_is_visible():
     pair = draw_shape_pair(np.random.default_rng(3), size=48, stroke_widths=(1, 3))
     assert pair.image.shape == (48, 48, 3) and pair.sketches.shape == (2, 48, 48)
