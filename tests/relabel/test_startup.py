@@ -208,3 +208,28 @@ def test_pool_with_every_part_read_ahead_is_byte_identical(six_recordings, tmp_p
     assert {p.name: p.read_bytes() for p in outs[1].iterdir()} == {
         p.name: p.read_bytes() for p in outs[max(outs)].iterdir()
     }
+
+
+def _collector_state(_: int) -> tuple[int, bool]:
+    import gc
+
+    return gc.get_freeze_count(), gc.isenabled()
+
+
+def test_forkserver_workers_start_from_a_frozen_heap_with_the_collector_on():
+    """The forkserver imports with the collector off and freezes its heap before forking, so a
+    worker's first full collection does not copy every page of torch's objects."""
+    import multiprocessing
+
+    import pytest
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no forkserver on this platform")
+    ctx = forkserver.context(False)  # the readers' preload, without torch: fast
+    try:
+        with ctx.Pool(1) as pool:
+            frozen, enabled = pool.map(_collector_state, [0])[0]
+    finally:
+        forkserver.stop()
+    assert enabled, "the collector must be back on in the workers"
+    assert frozen > 10_000, f"only {frozen} objects frozen: the preload heap was not frozen"
