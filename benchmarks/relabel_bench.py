@@ -5,7 +5,7 @@ with the same scene as examples/make_examples.py), for each engine and worker co
 every column measured here:
 
 - ``wall``: the whole job in a fresh process (interpreter, imports, plan, workers, T, shards),
-  the fastest of ``--repeat`` runs (3), for every worker count alike; stdout and stderr are
+  the fastest of ``--repeat`` runs (3), the worker counts taking turns; stdout and stderr are
   piped, so a child process still holding them after the job counts;
 - ``startT``: the same for a one-episode input, the first recording whose goal needs T (torch
   imported, T loaded): what a run costs before it does any work, and what any job of many
@@ -319,6 +319,12 @@ def main(argv: list[str] | None = None) -> int:
         walls: dict[tuple[str, int], float] = {}
         made: dict[tuple[str, int, int], list] = {}  # each run's shards (name, sha256)
         for engine in engines:
+            # The timed runs of all worker counts take turns (1, 2, 1, 2, ...), so a slow spell of
+            # a shared machine weighs on each count alike; each row prints its fastest.
+            runs: dict[int, list[dict]] = {w: [] for w in counts}
+            for _ in range(args.repeat):
+                for w in counts:
+                    runs[w].append(relabel_run(data, tmp / f"out{w}", w, engine, args))
             for w in counts:
                 io_s = io_floor(paths, w, args.batch_size, tmp / f"io{w}")
                 t_s = translator_floor(goals, w, args.threads, args.batch_size, args.translator, args.precision)
@@ -326,10 +332,9 @@ def main(argv: list[str] | None = None) -> int:
                     min(relabel_run(d, tmp / "o1", w, engine, args)["wall"] for _ in range(args.repeat))
                     for d in (one_t, one0)
                 )
-                runs = [relabel_run(data, tmp / f"out{w}", w, engine, args) for _ in range(args.repeat)]
-                walls[engine, w] = min(r["wall"] for r in runs)
-                made.update({(engine, w, i): r["shards"] for i, r in enumerate(runs)})
-                print(_row(engine, w, runs, starts, io_s, t_s), flush=True)  # type: ignore[arg-type]
+                walls[engine, w] = min(r["wall"] for r in runs[w])
+                made.update({(engine, w, i): r["shards"] for i, r in enumerate(runs[w])})
+                print(_row(engine, w, runs[w], starts, io_s, t_s), flush=True)  # type: ignore[arg-type]
                 shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
         for (engine, w), wall in walls.items():
             if w > 1 and (engine, 1) in walls:
