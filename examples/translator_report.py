@@ -47,9 +47,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{folder.name:>14s}  {name:>12s}  held-out {n:3d}  F {f:.3f}  ink {ink:.3f}")
     if args.photos is not None:
         photos = sorted(p for p in args.photos.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        from sketchify.errors import SketchifyError
+        from sketchify.translate.data import read_rgb
+
         rows = []
         for photo in photos:
-            rgb = cv2.cvtColor(cv2.imread(str(photo), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            try:
+                rgb = read_rgb(photo)
+            except SketchifyError as err:  # one bad file: said, and the others still scored
+                print(f"skipped: {err}", file=sys.stderr)
+                continue
             sketches = [m.translate([rgb])[0] for m in models]
             edges = _canny(rgb, sketches[0].shape)
             cells = [_cell(rgb)] + [_cell(s) for s in sketches]
@@ -65,16 +72,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _score_pairs(model, folder: Path, args: argparse.Namespace) -> tuple[float, float, int]:
     from sketchify.translate.data import find_pairs, load_heldout, split_heldout
-    from sketchify.translate.finetune import fscore
+    from sketchify.translate.finetune import heldout_fscore
 
     _, pairs = find_pairs(folder)
     _, held = split_heldout(pairs, args.heldout_fraction)
-    size = model.config["preprocess"]["load_size"] if model.config else 128
-    decoded = load_heldout(held, size)
-    outs = model.translate([d.image for d in decoded])
-    f = [max(fscore(cv2.resize(o, d.sketches.shape[1:][::-1]), r) for r in d.sketches)
-         for o, d in zip(outs, decoded, strict=True)]
-    return float(np.mean(f)), float(np.mean([_ink(o) for o in outs])), len(decoded)
+    decoded = load_heldout(held, model.load_size)  # images and references at T's size
+    outs = model.translate([d.image for d in decoded])  # at the input's size: the same
+    return heldout_fscore(outs, decoded), float(np.mean([_ink(o) for o in outs])), len(decoded)
 
 
 def _ink(sketch: np.ndarray) -> float:

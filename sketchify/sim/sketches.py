@@ -199,7 +199,7 @@ def randomized_render(world: Any, rng: np.random.Generator) -> tuple[np.ndarray,
     }
     rgb, seg = world.render(segmentation=True, light=light)
     assert seg is not None
-    rgb = retexture(rgb, seg, sorted(int(v) for v in np.unique(seg)), rng)
+    rgb = retexture(rgb, seg, np.unique(seg).tolist(), rng)
     return photometric(rgb, rng), seg
 
 

@@ -171,8 +171,7 @@ class World:
         self._ul = [p.getJointInfo(self.robot, j, physicsClientId=c)[9] for j in ARM_JOINTS]
         self.target_pos = np.zeros(3)
         self.target_orn = np.array(DOWN)
-        self._view = p.computeViewMatrix(CAMERA_EYE, CAMERA_TARGET, (0, 0, 1), physicsClientId=c)
-        self._proj = p.computeProjectionMatrixFOV(CAMERA_FOV, 1.0, 0.05, 4.0, physicsClientId=c)
+        self.set_camera(CAMERA_EYE, CAMERA_TARGET)
 
     # -- building -------------------------------------------------------------------------------
     def _build_static(self) -> None:
@@ -398,7 +397,7 @@ class World:
     # -- camera ---------------------------------------------------------------------------------
     def set_camera(self, eye: tuple[float, float, float], target: tuple[float, float, float],
                    fov: float = CAMERA_FOV) -> None:
-        """Move the head camera (domain randomisation; ``project`` follows it)."""
+        """Place the head camera (moved for domain randomisation; ``project`` follows it)."""
         c = self.client
         self._view = p.computeViewMatrix(eye, target, (0, 0, 1), physicsClientId=c)
         self._proj = p.computeProjectionMatrixFOV(fov, 1.0, 0.05, 4.0, physicsClientId=c)

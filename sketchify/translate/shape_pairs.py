@@ -45,7 +45,7 @@ def draw_shape_pair(
     if textured:
         from sketchify.textures import photometric, retexture
 
-        image = photometric(retexture(image, labels, sorted(np.unique(labels).tolist()), rng, keep=0.1), rng)
+        image = photometric(retexture(image, labels, np.unique(labels).tolist(), rng, keep=0.1), rng)
     noise = rng.normal(0, 4, image.shape)  # a little sensor noise: outlines are not pixel jumps
     image = np.clip(image.astype(np.float64) + noise, 0, 255).astype(np.uint8)
     edges = _label_edges(labels)
