@@ -193,8 +193,6 @@ def read_part(part: PartPlan, pipeline: Pipeline, seed: int) -> ReadAhead:
 def _make_without_t(rec: RecordingPlan, ep: Episode, pipeline: Pipeline, seed: int) -> Made | None:
     """The sample of an episode whose goal needs no T (None: it does, or its goal frame fails,
     which the worker reports in its place)."""
-    import cv2
-
     from sketchify.relabel.augment import choose_kind, needs_translator
 
     key = episode_key(rec, ep.id)
@@ -202,7 +200,7 @@ def _make_without_t(rec: RecordingPlan, ep: Episode, pipeline: Pipeline, seed: i
         return None
     try:
         g = goal_frame(rec.path, key, ep, pipeline)
-    except (SketchifyError, ValueError, cv2.error):
+    except _goal_errors():
         return None
     return _make(g, None, pipeline, seed, None)
 
@@ -235,8 +233,6 @@ def _write_batch(
     """A sample (or a failure) per episode of ``pending``, in order; the goals that need T go
     through it in one call. An episode read ahead may come with its sample made (its goal needs
     no T): it is used as made, so both ways give the same bytes and failures."""
-    import cv2
-
     from sketchify.relabel.augment import choose_kind, needs_translator
 
     pipe, seed = settings.pipeline, settings.seed
@@ -251,7 +247,7 @@ def _write_batch(
             continue
         try:
             goals.append((key, goal_frame(rec.path, key, ep, pipe), None))
-        except (SketchifyError, ValueError, cv2.error) as err:
+        except _goal_errors() as err:
             failures.append(Failure.of(rec.path, ep.id, err))
     pending.clear()
     wanted = [g for _, g, _ in goals if g is not None and needs_translator(choose_kind(seed, g.key, pipe.goal.mix))]
@@ -276,16 +272,21 @@ def _write_batch(
             writer.write(made)
 
 
+def _goal_errors() -> tuple[type[Exception], ...]:
+    """What a bad episode's goal raises (decoding it, A, encoding): a failure entry, not a crash."""
+    import cv2  # here, not at import: a process that only plans never loads OpenCV
+
+    return SketchifyError, ValueError, cv2.error
+
+
 def _make(g: GoalFrame, sketch: np.ndarray | None, pipe: Pipeline, seed: int, sha: str | None) -> Made:
     """A(goal) and the sample around it, or the failure to make them."""
-    import cv2
-
     from sketchify.relabel.augment import make_goal
 
     try:
         goal = make_goal(g.rgb, sketch, seed, g.key, pipe.goal, pipe.augment)
         return sample_head(g, goal, pipe, seed, sha)
-    except (SketchifyError, ValueError, cv2.error) as err:
+    except _goal_errors() as err:
         return Failure.of(g.path, g.episode.id, err)
 
 
