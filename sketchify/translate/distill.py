@@ -27,7 +27,6 @@ Outputs in ``out``: ``student.safetensors`` (our checkpoint: ``relabel --transla
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import time
@@ -134,30 +133,35 @@ class DistillResult:
 
 
 def iter_inputs(cfg: DistillConfig) -> Iterator[tuple[str, np.ndarray]]:
-    """(name, RGB) of every image under ``images``, or every ``frame_stride``-th recording frame."""
+    """(name, RGB) of every image under ``images``, or every ``frame_stride``-th recording frame.
+    A name is where the frame is *within* its input (a path relative to the directory given, a
+    file's own name), never where that input lies: the held-out split hashes names, and the same
+    frames copied elsewhere must split the same way."""
     if cfg.images:
-        for path in _image_files(cfg.images):
+        for path, name in _image_files(cfg.images):
             bgr = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
             if bgr is None:
                 raise TranslatorError(f"{path}: not a readable image")
-            yield str(path), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            yield name, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         return
     from sketchify.episodes import find_recordings, read_recording
 
     for path in find_recordings(cfg.recordings):
         for episode in read_recording(path):
             for t in range(0, len(episode.frames), cfg.frame_stride):
-                yield f"{path}#{episode.id}/{t:06d}", episode.frames[t].rgb()
+                yield f"{Path(path).name}#{episode.id}/{t:06d}", episode.frames[t].rgb()
 
 
-def _image_files(inputs: Sequence[str]) -> list[Path]:
-    files: list[Path] = []
+def _image_files(inputs: Sequence[str]) -> list[tuple[Path, str]]:
+    """(path, name within its input) of every image of ``inputs``."""
+    files: list[tuple[Path, str]] = []
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            files += sorted(f for f in p.rglob("*") if f.suffix.lower() in IMAGE_SUFFIXES)
+            found = sorted(f for f in p.rglob("*") if f.suffix.lower() in IMAGE_SUFFIXES)
+            files += [(f, f.relative_to(p).as_posix()) for f in found]
         elif p.is_file():
-            files.append(p)
+            files.append((p, p.name))
         else:
             raise TranslatorError(f"{p}: no such file or directory")
     if not files:
@@ -192,10 +196,11 @@ def _bar(enabled: bool, total: int, desc: str, unit: str) -> Any:
 
 
 def split(names: Sequence[str], fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """(train, held-out) indices, by a hash of each name: stable as frames come and go."""
-    score = np.array([
-        int.from_bytes(hashlib.sha256(n.encode()).digest()[:8], "big") / 2**64 for n in names
-    ])  # fmt: skip
+    """(train, held-out) indices, by a hash of each name (finetune-gan's ``heldout_score``):
+    stable as frames come and go."""
+    from sketchify.translate.data import heldout_score
+
+    score = np.array([heldout_score(n) for n in names])
     held = score < fraction
     if held.all() or not held.any():  # tiny sets: the lowest-scoring frame, never all of them
         held = np.zeros(len(names), bool)

@@ -51,10 +51,10 @@ def test_student_learns_the_teacher(tmp_path):
                         eval_every=80, heldout_fraction=0.25, threads=1, precision="fast")  # fmt: skip
     result = distill(cfg)
     first, last = result.rows[0], result.rows[-1]
-    # observed (1 thread, Intel Xeon with AMX): loss 0.247 -> 0.225 (steps 1-80 -> 81-160),
-    # held-out F 0.72 -> 0.84 and gray-level difference 38.7 -> 32.5 on 6 held-out images (at 80
-    # steps on 4 it was 0.70 -> 0.78: too close to the +0.05 below); the untrained student is
-    # mid-gray, "strokes" everywhere
+    # observed (1 thread, Intel Xeon with AMX, the same on every run since frame names no longer
+    # hold the tmp dir): loss 0.243 -> 0.219 (steps 1-80 -> 81-160), held-out F 0.72 -> 0.86;
+    # before, the held-out set changed with the tmp dir and F ran 0.72-0.77 -> 0.81-0.83, once
+    # under load only +0.04; the untrained student is mid-gray, "strokes" everywhere
     assert first["step"] == 0 and last["step"] == 160
     assert last["loss"] < result.rows[1]["loss"] < 0.5
     assert last["heldout_fscore"] > first["heldout_fscore"] + 0.05
@@ -99,6 +99,22 @@ def test_heldout_split_is_by_name_and_never_empty():
     assert list(split([f"f{i}" for i in range(200)], 0.1)[1]) == list(held)
     train, held = split(["a", "b"], 0.1)
     assert len(held) == 1 and len(train) == 1
+
+
+def test_frame_names_do_not_depend_on_where_the_inputs_lie(tmp_path):
+    """The split hashes names: the same images in another directory split the same way (with
+    absolute paths as names, every pytest tmp dir gave another held-out set, and the learning
+    test above scored other frames on every run)."""
+    from sketchify.translate.distill import iter_inputs
+
+    names = []
+    for where in ("a", "b/deeper"):
+        root = _images(tmp_path / where.replace("/", "_"), n=6)
+        cfg = DistillConfig(teacher="unused", out=str(tmp_path / "run"), images=(str(root),))
+        names.append([name for name, _ in iter_inputs(cfg)])
+    assert names[0] == names[1] == [f"im{i:02d}.png" for i in range(6)]
+    one = DistillConfig(teacher="unused", out=str(tmp_path / "run"), images=(str(tmp_path / "a" / "im03.png"),))
+    assert [name for name, _ in iter_inputs(one)] == ["im03.png"]
 
 
 def test_the_cli_default_student_is_the_library_default():
