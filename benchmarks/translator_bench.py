@@ -62,6 +62,12 @@ def parse_args() -> argparse.Namespace:
     p.add_argument(
         "--precisions", default="fast,fp32,bf16", help="ours at these (default fast,fp32,bf16)"
     )
+    p.add_argument(
+        "--process-precision",
+        default="auto",
+        help="--precision of the whole-process run (default auto; fast shows, on a CPU with "
+        "native bf16, what CPUs without it get)",
+    )
     p.add_argument("--batched", action="store_true", help="also time whole-batch forwards")
     p.add_argument(
         "--bf16-images",
@@ -268,7 +274,9 @@ def main() -> None:
                 outs.setdefault(precision, o)
         t_proc = None
         if not args.skip_process:
-            t_proc = whole_process(ckpt_path, files, work / "proc", "auto", args.threads)
+            t_proc = whole_process(
+                ckpt_path, files, work / "proc", args.process_precision, args.threads
+            )
         t_after, _ = naive_loop(ckpt, decoded, threads)
         t_naive = (t_before + t_after) / 2
         rows.insert(0, (f"naive (PhotoSketch loop, fp32, batch 1, {threads} thr)", n / t_naive, "fp32"))
@@ -295,9 +303,11 @@ def main() -> None:
             )
 
         if t_proc is not None:
-            auto = "bf16" if fast_bf16 else "fast"
+            ran = args.process_precision
+            if ran == "auto":
+                ran = ("bf16" if fast_bf16 else "fast") + " via auto"
             print(
-                f"\n`sketchify translate` whole process ({auto} via auto), {n} images: "
+                f"\n`sketchify translate` whole process ({ran}), {n} images: "
                 f"{t_proc:.2f} s = {n / t_proc:.2f} img/s, {t_naive / t_proc:.2f}x the naive "
                 f"loop ({t_naive:.2f} s in process, decoded images, no file I/O); effective "
                 f"{n / t_proc * gflop / 1e3:.4f} TFLOP/s = "

@@ -1,5 +1,3 @@
-import sys
+from sketchify.cli import entry
 
-from sketchify.cli import main
-
-sys.exit(main())
+entry()

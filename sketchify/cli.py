@@ -4,6 +4,9 @@ Each subcommand lives in ``sketchify/commands/<name>.py`` and defines ``HELP`` (
 ``add_arguments(parser)`` and ``run(args) -> int``. Those modules only parse and print; the work is
 done by the stage packages, which import torch and friends lazily so ``--help`` stays fast.
 A subcommand whose module does not exist yet is listed and exits 2 saying it is not built.
+A module that sets ``FAST_EXIT = True`` (its work is on disk when ``run`` returns, and it leaves
+no child processes) is ended with ``os._exit`` by the console script, skipping the interpreter's
+teardown: with torch imported that alone takes ~0.35 s.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -62,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
-        p.set_defaults(func=module.run)
+        p.set_defaults(func=module.run, fast_exit=getattr(module, "FAST_EXIT", False))
     return parser
 
 
@@ -79,7 +83,21 @@ def _setup_logging(debug: bool) -> None:
     log.propagate = False
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def entry() -> None:
+    """The console script (and ``python -m sketchify``): ``main``, then exit with its code."""
+    fast: list[bool] = []
+    code = main(fast_exit=fast)
+    if fast:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+def main(argv: Sequence[str] | None = None, fast_exit: list[bool] | None = None) -> int:
+    """Run one command; ``fast_exit`` (the console script's) gets True appended when the
+    command ran to its end and may skip the interpreter's teardown."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -87,7 +105,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     _setup_logging(args.debug)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if fast_exit is not None and args.fast_exit:
+            fast_exit.append(True)
+        return code
     except UsageError as err:
         if args.debug:
             raise
@@ -113,4 +134,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

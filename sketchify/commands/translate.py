@@ -15,6 +15,7 @@ from pathlib import Path
 from sketchify.translate.precisions import PRECISIONS
 
 HELP = "images -> line sketches with the translator T (pix2pix / PhotoSketch)"
+FAST_EXIT = True  # every sketch is fsynced when run returns; no children (see cli.py)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".webp", ".tif", ".tiff")
 

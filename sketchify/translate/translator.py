@@ -177,6 +177,11 @@ def _tapconv_ok(m: nn.Module) -> bool:
     )
 
 
+def _channels_last(dtype: torch.dtype, winograd: bool) -> bool:
+    """Every precision but the exact ``fp32`` runs channels-last (NHWC)."""
+    return winograd or dtype != torch.float32
+
+
 def compile_generator(
     net: nn.Module, dtype: torch.dtype, device: torch.device, winograd: bool = False
 ) -> list[Step]:
@@ -211,9 +216,10 @@ def _compile(
         elif winograd and _tapconv_ok(m):
             steps.append(TapConv(m.weight.to(device, dtype), m.bias))
         elif isinstance(m, nn.Conv2d | nn.ConvTranspose2d):
-            # fp32 and fast stay NCHW, as PhotoSketch runs (oneDNN's NCHW and NHWC kernels sum in
-            # different orders) and as the Winograd steps and group_norm read without copies
-            steps.append(_Conv(m, dtype, device, channels_last=dtype != torch.float32))
+            # fp32 stays NCHW, as PhotoSketch runs (oneDNN's NCHW and NHWC kernels sum in
+            # different orders); fast and bf16 run channels-last, where oneDNN's convs, transposed
+            # convs, group_norm and reflection padding are all faster (1.1-3x, measured one by one)
+            steps.append(_Conv(m, dtype, device, channels_last=_channels_last(dtype, winograd)))
         elif isinstance(m, nn.BatchNorm2d | nn.InstanceNorm2d):
             fuse = isinstance(nxt, nn.ReLU)
             steps.append(_SampleNorm(m, fuse, device))
@@ -391,7 +397,7 @@ class Translator:
 
     def _forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 3, S, S) -> (B, output_nc, S, S)
         x = x.to(self.dtype)
-        if self.dtype == torch.float32:
+        if not _channels_last(self.dtype, self.precision == "fast"):
             x = x.contiguous()  # NCHW throughout (see _compile)
         return _run(self._steps, x)
 

@@ -2,12 +2,13 @@
 
 A ResNet generator spends ~89% of its FLOPs in the 3x3 256->256 convs of its residual blocks.
 Winograd's minimal filtering computes each m x m output tile from an (m+2) x (m+2) input tile with
-(m+2)^2 elementwise products instead of 9 m^2: (m+2)^2 GEMMs of (Cout, Cin) @ (Cin, tiles). The
+(m+2)^2 elementwise products instead of 9 m^2: (m+2)^2 GEMMs of (tiles, Cin) @ (Cin, Cout). The
 ``fast`` path uses F(8x8, 3x3) (``DEFAULT_TILE``): the 64x64 trunk maps of a 256x256 input split
 into 8x8 tiles exactly, 100 products per 64 outputs (5.8x fewer multiplies than a direct conv;
-F(4x4) gives 4x). The 2-D transforms B^T d B and A^T p A are applied as two 1-D passes (rows,
-then columns), each one small GEMM over the whole map, so they cost a few memory passes rather
-than the (m+2)^2-wide Kronecker products; the filters are transformed once, in float64, when the
+F(4x4) gives 4x). It runs channels-last (NHWC): the tile gather and the scatter back then move
+whole pixels (Cin contiguous floats) and each point's GEMM reads (tiles, Cin) rows as they lie.
+The 2-D transforms B^T d B and A^T p A are two 1-D passes each, a few rows of tiles at a time, so
+the second pass reads what the first left in cache; the filters are transformed once when the
 translator is built.
 
 The transform matrices are built from interpolation points (Cook-Toom / Lavin & Gray): A^T and G
@@ -17,7 +18,7 @@ off from a direct conv by ~1e-5 of the output's scale, F(8x8, 3x3) at 0, +-1, +-
 ~2e-4 at worst and ~4e-5 on average (the tests bound both); after the per-sample norms and the
 uint8 truncation that is ~0.003 gray levels on average on a resnet_9blocks, rarely 2 at one pixel.
 
-Every image is convolved on its own (each GEMM column is one tile of one image), so outputs do not
+Every image is convolved on its own (each GEMM row is one tile of one image), so outputs do not
 depend on what else is in a batch.
 """
 
@@ -74,12 +75,18 @@ def matrices(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return at, g, bt
 
 
+def _rows_per_chunk(floats_per_row: int, rows: int) -> int:
+    """Rows of tiles per transform chunk: about 1 MB of fp32, at least one row."""
+    return max(1, min(rows, (1 << 18) // max(1, floats_per_row)))
+
+
 class WinogradConv3x3:
     """A stride-1, unpadded ("valid") 3x3 conv, as ``F.conv2d(x, weight, bias)``.
 
-    ``weight`` (Cout, Cin, 3, 3) is transformed once to (n^2, Cout, Cin). ``__call__`` takes
+    ``weight`` (Cout, Cin, 3, 3) is transformed once to (n^2, Cin, Cout). ``__call__`` takes
     (B, Cin, H, W) with H, W >= 3 of any size (tiles past the edge are zero-padded and cropped)
-    and returns (B, Cout, H - 2, W - 2), contiguous (NCHW: what the per-sample norms read fastest).
+    and returns (B, Cout, H - 2, W - 2) in the input's memory format (channels-last in, as the
+    ``fast`` path runs, channels-last out; NCHW in, NCHW out, at the cost of two layout copies).
     """
 
     def __init__(
@@ -90,52 +97,69 @@ class WinogradConv3x3:
         at, g, bt = matrices(m)
         self.m, self.n = m, m + R - 1
         dtype, device = weight.dtype, weight.device
-        # U[a, b] = G w G^T, laid out (n*n, Cout, Cin) for the batched GEMM, as one GEMM by
-        # kron(G, G) straight into that layout (an einsum, or batched 3x3 matmuls, took seconds
-        # per checkpoint); in the compute dtype: its rounding (~1e-7) is far below Winograd's own
+        # U[a, b] = G w G^T, for the batched GEMM, as one GEMM by kron(G, G) (an einsum, or
+        # batched 3x3 matmuls, took seconds per checkpoint); in the compute dtype: its rounding
+        # (~1e-7) is far below Winograd's own
         cout, cin = weight.shape[:2]
         kron = torch.from_numpy(np.kron(g, g)).to(device, dtype)  # (n*n, 9)
-        u = kron @ weight.detach().to(device, dtype).reshape(cout * cin, R * R).T
-        self.u = u.view(self.n * self.n, cout, cin)
-        # the 1-D transforms: each 2-D one is applied as two passes, rows then columns (2n
-        # multiplies per element and axis where the Kronecker product takes n^2)
+        # (n*n, Cin, Cout), as the GEMM writes it from the filters taken (Cin, Cout, 9): each
+        # point's GEMM takes (tiles, Cin) rows straight from a channels-last map and gives
+        # (tiles, Cout) rows that are channels-last again
+        taps = weight.detach().to(device, dtype).permute(1, 0, 2, 3).reshape(cin * cout, R * R)
+        self.u = (kron @ taps.T).view(self.n * self.n, cin, cout)
+        # the 1-D transforms: each 2-D one is two passes, over tile rows then tile columns
         self.bt = torch.from_numpy(bt).to(device, dtype)  # (n, n)
         self.at = torch.from_numpy(at).to(device, dtype)  # (m, n)
-        self.bias = None if bias is None else bias.detach().to(device, dtype).view(-1, 1, 1)
+        self.bias = None if bias is None else bias.detach().to(device, dtype)
         self.cout = weight.shape[0]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        if x.shape[0] == 1:
-            return self._one(x[0])
-        return torch.cat([self._one(x[i]) for i in range(x.shape[0])])
+        out = [self._one(x[i]) for i in range(x.shape[0])]
+        y = out[0] if len(out) == 1 else torch.cat(out)
+        if x.is_contiguous(memory_format=torch.channels_last):
+            return y
+        return y.contiguous()  # NCHW in, NCHW out
 
     def _one(self, x: torch.Tensor) -> torch.Tensor:  # (Cin, H, W) -> (1, Cout, H-2, W-2)
+        """One image, computed channels-last; the result is a channels-last (1, Cout, ., .)."""
         m, n = self.m, self.n
         cin, h, w = x.shape
         oh, ow = h - R + 1, w - R + 1
         th, tw = -(-oh // m), -(-ow // m)  # tiles per axis, the last ones may overhang
         ph, pw = th * m + R - 1 - h, tw * m + R - 1 - w
+        x = x.permute(1, 2, 0)  # (H, W, Cin): a view of a channels-last map
         if ph or pw:
-            x = F.pad(x, (0, pw, 0, ph))
+            x = F.pad(x, (0, 0, 0, pw, 0, ph))
         x = x.contiguous()
-        sc, sh, sw = x.stride()
-        # overlapping tiles as a view (n, n, Cin, th, tw), then one copy to (n*n, Cin*tiles)
-        tiles = x.as_strided((n, n, cin, th, tw), (sh, sw, sc, m * sh, m * sw))
-        t = th * tw
-        d = tiles.reshape(n, n * cin * t)  # the one gather copy
-        # input transform B^T d B: over a (rows) as one GEMM, then over b for each a
-        v = torch.matmul(self.bt, (self.bt @ d).view(n, n, cin * t))  # (n, n, Cin*tiles)
-        prod = torch.bmm(self.u, v.view(n * n, cin, t))  # (n*n, Cout, tiles): the GEMMs
-        # output transform A^T p A, rows then columns
-        y = (self.at @ prod.view(n, n * self.cout * t)).view(m, n, self.cout * t)
-        y = torch.matmul(self.at, y)  # (m, m, Cout*tiles)
-        y = y.view(m, m, self.cout, th, tw).permute(2, 3, 0, 4, 1)  # (Cout, th, m, tw, m)
-        y = y.reshape(self.cout, th * m, tw * m)
+        sh, sw, sc = x.stride()
+        # overlapping tiles as a view (n, n, th, tw, Cin); the gather copies whole pixels
+        tiles = x.as_strided((n, n, th, tw, cin), (sh, sw, m * sh, m * sw, sc))
+        t, cout = th * tw, self.cout
+        rows = _rows_per_chunk(n * n * tw * max(cin, cout), th)
+        # input transform B^T d B, a few rows of tiles at a time so that the gathered tiles and
+        # the pass over their rows stay in cache for the pass over their columns (one pass over
+        # the whole map each, or one GEMM by the Kronecker product, took 1.5-2x longer)
+        v = x.new_empty(n, n, th, tw * cin)
+        for i in range(0, th, rows):
+            r = min(rows, th - i)
+            d = tiles[:, :, i : i + r].reshape(n, n * r * tw * cin)  # (r, s, rows, tw*Cin)
+            p = (self.bt @ d).view(n, n, r * tw * cin)
+            torch.matmul(self.bt, p, out=v[:, :, i : i + r].view(n, n, r * tw * cin))
+        prod = torch.bmm(v.view(n * n, t, cin), self.u)  # (n*n, tiles, Cout): the GEMMs
+        # output transform A^T p A, by the same rows of tiles, straight into the NHWC map
+        pv = prod.view(n, n, th, tw * cout)
+        y = x.new_empty(th, m, tw, m, cout)
+        for i in range(0, th, rows):
+            r = min(rows, th - i)
+            o = torch.matmul(self.at, pv[:, :, i : i + r].reshape(n, n, r * tw * cout))
+            o = (self.at @ o.view(n, m * r * tw * cout)).view(m, m, r, tw, cout)  # (p, q, ...)
+            y[i : i + r].copy_(o.permute(2, 0, 3, 1, 4))  # (rows, p, tw, q, Cout)
+        y = y.view(th * m, tw * m, cout)
         if ph or pw:
-            y = y[:, :oh, :ow].contiguous()
+            y = y[:oh, :ow].contiguous()
         if self.bias is not None:
             y = y.add_(self.bias)
-        return y.unsqueeze(0)
+        return y.unsqueeze(0).permute(0, 3, 1, 2)  # the strides torch calls channels-last
 
 
 class TapConv:
