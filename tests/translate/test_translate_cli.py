@@ -107,3 +107,37 @@ def test_usage_errors(tmp_path, capsys):
     bad.write_bytes(b"garbage")
     assert main(["translate", "x.png", "--out", str(tmp_path), "--translator", str(bad)]) == 1
     assert f"{bad}: not a readable PyTorch checkpoint" in capsys.readouterr().err
+
+
+def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path):
+    """``python -m sketchify translate`` ends with os._exit (FAST_EXIT): the exit code (3: one
+    input failed), the summary line on a pipe and every sketch must still come out whole."""
+    import os
+    import subprocess
+    import sys
+
+    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
+
+    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "t.safetensors"
+    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(src / f"f{i}.png"), scene(30, 40, i))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "sketchify", "translate", str(src), str(tmp_path / "missing.png")]
+    proc = subprocess.run(
+        [*cmd, "--out", str(out), "--translator", str(ckpt), "--threads", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"},  # a buffered pipe
+    )
+    assert proc.returncode == 3, proc.stderr
+    assert "3 sketches" in proc.stdout and "1 inputs failed" in proc.stdout
+    assert "missing.png: no such file" in proc.stderr
+    for i in range(3):
+        sketch = cv2.imread(str(out / f"f{i}.png"), cv2.IMREAD_UNCHANGED)
+        assert sketch.shape == (30, 40) and sketch.dtype == np.uint8

@@ -48,6 +48,16 @@ def test_winograd_equals_direct_conv(m, cin, cout, h, w):
     assert torch.equal(one(x)[1:], one(x[1:]))
 
 
+def test_winograd_keeps_the_input_layout():
+    """channels-last in (the fast path) gives channels-last out, with the same values as NCHW."""
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(2, 16, 20, 19, generator=gen)
+    conv = WinogradConv3x3(torch.randn(8, 16, 3, 3, generator=gen) / 12, None)
+    nhwc = conv(x.contiguous(memory_format=torch.channels_last))
+    assert nhwc.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(nhwc, conv(x))  # the same arithmetic either way
+
+
 def test_winograd_rejects_other_kernels():
     with pytest.raises(ValueError, match="3x3 kernel"):
         WinogradConv3x3(torch.zeros(2, 2, 5, 5), None)
@@ -116,6 +126,8 @@ def test_fast_path_runs_winograd_in_the_residual_blocks(monkeypatch):
 
     def counting(self, x):
         calls.append(tuple(x.shape))
+        # (C, H, W) of a channels-last map: channels innermost, no layout copies between steps
+        assert x.stride(0) == 1 and x.stride(2) == x.shape[0]
         return real(self, x)
 
     monkeypatch.setattr(WinogradConv3x3, "_one", counting)
