@@ -17,7 +17,8 @@ CPUs with AMX or AVX512-BF16 and on CUDA, all cores (``auto``: the one decision 
 ``precisions.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
 ``fast`` (what ``auto`` picks on CPUs without fast bf16) stays in fp32 but runs the stride-1 3x3
 convs -- ~89% of a ResNet generator's FLOPs -- as Winograd F(8x8, 3x3) (``winograd.py``): 5.8x
-fewer multiplies there, outputs a few thousandths of a gray level from ``fp32`` on average. ``fp32``
+fewer multiplies there, outputs a few thousandths of a gray level from ``fp32`` on average; it runs
+channels-last throughout, as bf16 does (oneDNN's NHWC kernels are faster on every layer). ``fp32``
 is the exact path, conv for conv and NCHW as PhotoSketch runs it. On
 CPU the network runs image by image inside a batch: at 256x256 one image already gives every conv
 >= 4096 GEMM rows, and multi-threaded norm reductions split their rows by batch size, so only a
