@@ -16,10 +16,14 @@ All figures come from one run on the same images and weights:
 3. the machine's fp32 and bf16 matmul TFLOP/s (4096^2 @ 4096^2) and our model FLOP/s as a share
    of it (FLOPs per image counted by ``torch.utils.flop_counter``);
 4. ``sketchify translate`` as a whole process (interpreter start, torch import, checkpoint load,
-   decode, write) on the same files, against the naive loop's in-process time;
+   decode, write) on the same files, against the naive loop's in-process time, at
+   ``--process-precision`` (default auto: bf16 on AMX/AVX512-BF16, else fast; ``fast`` times, on a
+   CPU with native bf16, the path CPUs without it get);
 5. gray-level differences against the naive loop (and bf16 against ours fp32).
 
-    python benchmarks/translator_bench.py --precisions fast   # 64 images of 480x640 (the issue's)
+    python benchmarks/translator_bench.py --precisions fast   # 64 images of 480x640
+    python benchmarks/translator_bench.py --images 64 --size 256x256 --precisions fast \
+        --process-precision fast --single-thread 8            # the issue's size, the fp32 path
     python benchmarks/translator_bench.py --images 4 --load-size 64 --ngf 8   # quick smoke run
 """
 
