@@ -12,6 +12,7 @@ teardown: with torch imported that alone takes ~0.35 s.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
@@ -89,8 +90,10 @@ def entry() -> None:
     code = main(fast_exit=fast)
     if fast:
         logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            # a reader that went away (`| head`) is nothing left to tell
+            with contextlib.suppress(OSError):
+                stream.flush()
         os._exit(code)
     sys.exit(code)
 
