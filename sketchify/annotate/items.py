@@ -140,6 +140,8 @@ def _read(path: Path) -> bytes:
 
 
 def _as_item(name: str, source: str, data: bytes) -> Item:
+    if not data:
+        raise ImageDecodeError("empty file")  # cv2.imdecode would raise a multi-line assertion
     if sniff_format(data) is None:  # another format cv2 reads (bmp, webp, ...): serve it as PNG
         bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:

@@ -121,6 +121,8 @@ def _read_rgb(path: Path):
     from sketchify.episodes.images import DEFAULT_MAX_PIXELS, probe_size, sniff_format
 
     data = path.read_bytes()
+    if not data:
+        raise ValueError("empty file")  # cv2.imdecode would raise a multi-line assertion
     if sniff_format(data) is not None:
         width, height = probe_size(data)
         if width * height > DEFAULT_MAX_PIXELS:

@@ -45,10 +45,13 @@ def test_unreadable_images_are_failures_and_the_rest_are_kept(tmp_path):
     bad.write_bytes(good.read_bytes()[:80])  # truncated
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"hello")
-    items, failures = collect_images([bad, good, junk, tmp_path / "missing.png"])
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    items, failures = collect_images([bad, good, junk, empty, tmp_path / "missing.png"])
     assert [it.name for it in items] == ["good"]
     assert [(f.path, f.reason) for f in failures] == [
         (str(bad), "image bytes do not decode"),
         (str(junk), "cannot be read as an image"),
+        (str(empty), "empty file"),
         (str(tmp_path / "missing.png"), "no such file"),
     ]

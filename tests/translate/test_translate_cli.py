@@ -45,11 +45,13 @@ def test_export_then_translate_end_to_end(tmp_path, capsys):
     cv2.imwrite(str(src / "a.png"), cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(src / "b.jpg"), cv2.cvtColor(b, cv2.COLOR_RGB2BGR))
     (src / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    (src / "empty.jpg").write_bytes(b"")
     out = tmp_path / "out"
     args = [
         "translate",
         str(src / "a.png"),
         str(src / "broken.png"),
+        str(src / "empty.jpg"),
         str(src / "b.jpg"),
         "--out",
         str(out),
@@ -64,7 +66,8 @@ def test_export_then_translate_end_to_end(tmp_path, capsys):
     ]
     assert main(args) == 3
     err = capsys.readouterr().err
-    assert "broken.png" in err and err.count("error:") == 1
+    assert "broken.png" in err and "empty.jpg: empty file" in err
+    assert err.count("error:") == 2  # cv2's assertion for an empty buffer has its own "error:"
     assert sorted(p.name for p in out.iterdir()) == ["a.png", "b.png"]
 
     sketch_a = cv2.imread(str(out / "a.png"), cv2.IMREAD_UNCHANGED)
@@ -77,6 +80,7 @@ def test_export_then_translate_end_to_end(tmp_path, capsys):
     # the .pth itself works as --translator too, with the same result; a directory expands
     out2 = tmp_path / "out2"
     (src / "broken.png").unlink()
+    (src / "empty.jpg").unlink()
     assert (
         main(
             [
