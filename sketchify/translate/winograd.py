@@ -16,7 +16,8 @@ from Lagrange interpolation at the points plus the point at infinity, B^T solved
 float64 from the defining identity, then checked. In fp32, F(4x4, 3x3) at points 0, +-1, +-2 is
 off from a direct conv by ~1e-5 of the output's scale, F(8x8, 3x3) at 0, +-1, +-2, +-1/2, +-3/4 by
 ~2e-4 at worst and ~4e-5 on average (the tests bound both); after the per-sample norms and the
-uint8 truncation that is ~0.003 gray levels on average on a resnet_9blocks, rarely 2 at one pixel.
+uint8 truncation that is ~0.003-0.006 gray levels on average on a resnet_9blocks, rarely 2 at one
+pixel.
 
 Every image is convolved on its own (each GEMM row is one tile of one image), so outputs do not
 depend on what else is in a batch.
