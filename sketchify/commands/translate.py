@@ -1,7 +1,12 @@
 """``sketchify translate IMAGE... --out DIR``: line sketches with the translator T.
 
-Writes ``DIR/<input stem>.png`` (8-bit gray, the input's size) per input. An image that cannot be
+Writes ``DIR/<input stem>.png`` (8-bit gray, the input's size) per input, atomically, each with a
+``tEXt`` chunk ``sketchify`` naming what made it (translator sha256, precision, generator and
+preprocessing: everything besides the image that decides its bytes). An image that cannot be
 read is reported on one line naming it; the others are still translated and the exit code is 3.
+``--resume`` skips inputs whose sketch is there with the same ``sketchify`` text, so a run cut
+short finishes with the bytes one uninterrupted run writes, and a sketch made by another
+translator or precision is made again.
 ``--export OUT.safetensors`` converts ``--translator`` (ours, PhotoSketch's ``latest_net_G.pth``
 or a pix2pix generator) to our checkpoint format.
 """
@@ -48,6 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="PIL-exact bicubic resampling as Pillow >= 13 runs it, or as Pillow 4-12 do "
         "(PhotoSketch pins 5.0.0); they differ only for strong vertical shrinks "
         "(default: the checkpoint's, bicubic)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip inputs whose sketch in --out was made by this same translator, precision and "
+        "preprocessing (read from the sketch's PNG text); others are made again",
     )
     parser.add_argument("--batch-size", type=int, default=8, help="images per batch (default 8)")
     parser.add_argument(
@@ -136,7 +147,55 @@ def _read_rgb(path: Path):
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def _write_png(path: Path, gray) -> None:
+PNG_KEY = b"sketchify"
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _made_by(translator) -> str:
+    """The sketches' provenance, as compact sorted JSON: what besides the image decides them."""
+    import json
+
+    cfg = translator.config
+    record = {
+        "translator_sha256": translator.sha256,
+        "precision": translator.precision,
+        "generator": cfg["generator"],
+        "preprocess": cfg["preprocess"],
+    }
+    return json.dumps(record, sort_keys=True, separators=(",", ":"))
+
+
+def _png_with_text(png: bytes, text: str) -> bytes:
+    """``png`` with a tEXt chunk (PNG_KEY, text) right after its IHDR chunk."""
+    from zlib import crc32
+
+    body = b"tEXt" + PNG_KEY + b"\0" + text.encode("latin-1")
+    chunk = (len(body) - 4).to_bytes(4, "big") + body + crc32(body).to_bytes(4, "big")
+    ihdr_end = len(_PNG_SIGNATURE) + 8 + int.from_bytes(png[8:12], "big") + 4
+    return png[:ihdr_end] + chunk + png[ihdr_end:]
+
+
+def _png_text(path: Path) -> str | None:
+    """The PNG_KEY text of the PNG at ``path`` (its chunks before the image data), or None."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if not data.startswith(_PNG_SIGNATURE):
+        return None
+    at = len(_PNG_SIGNATURE)
+    while at + 8 <= len(data):
+        length, kind = int.from_bytes(data[at : at + 4], "big"), data[at + 4 : at + 8]
+        if kind in (b"IDAT", b"IEND"):
+            return None
+        body = data[at + 8 : at + 8 + length]
+        if kind == b"tEXt" and body.startswith(PNG_KEY + b"\0"):
+            return body[len(PNG_KEY) + 1 :].decode("latin-1")
+        at += 12 + length
+    return None
+
+
+def _write_png(path: Path, gray, text: str) -> None:
     import cv2
 
     from sketchify.atomic import atomic_write_bytes
@@ -144,7 +203,7 @@ def _write_png(path: Path, gray) -> None:
     ok, buf = cv2.imencode(".png", gray)
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, buf.tobytes())
+    atomic_write_bytes(path, _png_with_text(buf.tobytes(), text))
 
 
 def _translate(args: argparse.Namespace) -> int:
@@ -164,11 +223,15 @@ def _translate(args: argparse.Namespace) -> int:
     )
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    made_by = _made_by(translator)
     for item, reason in failed:
         _report(item, reason)
     batches = _batches(files, args.batch_size)
+    done = _already_done(out_dir, batches, made_by) if args.resume else set()
+    batches = _batches([f for f in files if f not in done], args.batch_size)
     written = 0
     bar = progress_bar(len(files), "translate", "img")
+    bar.update(len(done))
     # decoding the next batch and encoding the last one overlap the network's forward (cv2
     # releases the GIL), so no core idles while the main thread reads or writes files
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
@@ -184,16 +247,27 @@ def _translate(args: argparse.Namespace) -> int:
             sketches = translator.translate(images)
             if writing is not None:
                 bar.update(writing.result())
-            writing = io.submit(_write_batch, out_dir, paths, sketches)
+            writing = io.submit(_write_batch, out_dir, paths, sketches, made_by)
             written += len(paths)
         if writing is not None:
             bar.update(writing.result())
     bar.close()
+    kept = f", {len(done)} already there" if done else ""
     print(
-        f"{out_dir}: {written} sketches ({translator.precision}, translator "
+        f"{out_dir}: {written} sketches{kept} ({translator.precision}, translator "
         f"{translator.sha256[:12]})" + (f"; {len(failed)} inputs failed" if failed else "")
     )
     return 3 if failed else 0
+
+
+def _already_done(out_dir: Path, batches, made_by: str) -> set[Path]:
+    """Inputs whose sketch is in ``out_dir`` with this provenance (never a clashing name)."""
+    return {
+        path
+        for batch in batches
+        for path, taken in batch
+        if taken is None and _png_text(out_dir / (path.stem + ".png")) == made_by
+    }
 
 
 def _batches(files: list[Path], size: int) -> list[list[tuple[Path, str | None]]]:
@@ -226,9 +300,9 @@ def _read_batch(items: list[tuple[Path, str | None]]):
     return paths, images, errors
 
 
-def _write_batch(out_dir: Path, paths: list[Path], sketches) -> int:
+def _write_batch(out_dir: Path, paths: list[Path], sketches, made_by: str) -> int:
     for path, sketch in zip(paths, sketches, strict=True):
-        _write_png(out_dir / (path.stem + ".png"), sketch)
+        _write_png(out_dir / (path.stem + ".png"), sketch, made_by)
     return len(paths)
 
 

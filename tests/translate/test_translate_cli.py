@@ -145,3 +145,44 @@ def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path)
     for i in range(3):
         sketch = cv2.imread(str(out / f"f{i}.png"), cv2.IMREAD_UNCHANGED)
         assert sketch.shape == (30, 40) and sketch.dtype == np.uint8
+
+
+def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, capsys):
+    """--resume skips a sketch only when its PNG text says this translator, precision and
+    preprocessing made it; the finished folder has the bytes of one uninterrupted run."""
+    import json
+
+    from PIL import Image
+
+    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
+
+    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "t.safetensors"
+    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(5):
+        cv2.imwrite(str(src / f"f{i}.png"), scene(30, 40, i))
+    common = ["--translator", str(ckpt), "--threads", "1", "--batch-size", "2"]
+
+    whole = tmp_path / "whole"
+    assert main(["translate", str(src), "--out", str(whole), *common]) == 0
+    made = json.loads(Image.open(whole / "f0.png").text["sketchify"])
+    assert made["precision"] in ("fast", "bf16")  # what auto resolved to, never "auto"
+    assert made["translator_sha256"] == load_translator(ckpt).sha256
+
+    out = tmp_path / "out"  # a run cut short: f0, f1 made; f2 by another precision; f3 torn
+    two = [str(src / "f0.png"), str(src / "f1.png")]
+    assert main(["translate", *two, "--out", str(out), *common]) == 0
+    other = ["--precision", "fp32"]
+    assert main(["translate", str(src / "f2.png"), "--out", str(out), *common, *other]) == 0
+    (out / "f3.png").write_bytes((whole / "f3.png").read_bytes()[:60])
+    kept = {name: (out / name).stat().st_mtime_ns for name in ("f0.png", "f1.png")}
+    capsys.readouterr()
+
+    assert main(["translate", str(src), "--out", str(out), *common, "--resume"]) == 0
+    assert "3 sketches, 2 already there" in capsys.readouterr().out
+    assert {name: (out / name).stat().st_mtime_ns for name in kept} == kept  # not rewritten
+    for i in range(5):
+        assert (out / f"f{i}.png").read_bytes() == (whole / f"f{i}.png").read_bytes(), i
