@@ -3,7 +3,8 @@
 Writes ``DIR/<input stem>.png`` (8-bit gray, the input's size) per input, atomically, each with a
 ``tEXt`` chunk ``sketchify`` naming what made it (translator sha256, precision, generator and
 preprocessing: everything besides the image that decides its bytes). An image that cannot be
-read is reported on one line naming it; the others are still translated and the exit code is 3.
+read is reported on one line naming it and in ``DIR/failures.jsonl``; the others are still
+translated and the exit code is 3.
 ``--resume`` skips inputs whose sketch is there with the same ``sketchify`` text, so a run cut
 short finishes with the bytes one uninterrupted run writes, and a sketch made by another
 translator or precision is made again.
@@ -252,12 +253,28 @@ def _translate(args: argparse.Namespace) -> int:
         if writing is not None:
             bar.update(writing.result())
     bar.close()
+    _write_failures(out_dir, failed)
     kept = f", {len(done)} already there" if done else ""
     print(
         f"{out_dir}: {written} sketches{kept} ({translator.precision}, translator "
         f"{translator.sha256[:12]})" + (f"; {len(failed)} inputs failed" if failed else "")
     )
     return 3 if failed else 0
+
+
+def _write_failures(out_dir: Path, failed: list[tuple[str, str]]) -> None:
+    """``failures.jsonl``, a line per input that failed (``{"path", "reason"}``, in input order),
+    atomically; a run without failures removes the one an earlier run left."""
+    import json
+
+    from sketchify.atomic import atomic_write_bytes
+
+    path = out_dir / "failures.jsonl"
+    if not failed:
+        path.unlink(missing_ok=True)
+        return
+    lines = [json.dumps({"path": str(p), "reason": r}) + "\n" for p, r in failed]
+    atomic_write_bytes(path, "".join(lines).encode())
 
 
 def _already_done(out_dir: Path, batches, made_by: str) -> set[Path]:

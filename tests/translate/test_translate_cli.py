@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import torch
@@ -68,7 +70,12 @@ def test_export_then_translate_end_to_end(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "broken.png" in err and "empty.jpg: empty file" in err
     assert err.count("error:") == 2  # cv2's assertion for an empty buffer has its own "error:"
-    assert sorted(p.name for p in out.iterdir()) == ["a.png", "b.png"]
+    listed = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
+    assert listed == [
+        {"path": str(src / "broken.png"), "reason": "PNG without an IHDR header"},
+        {"path": str(src / "empty.jpg"), "reason": "empty file"},
+    ]
+    assert sorted(p.name for p in out.iterdir()) == ["a.png", "b.png", "failures.jsonl"]
 
     sketch_a = cv2.imread(str(out / "a.png"), cv2.IMREAD_UNCHANGED)
     assert sketch_a.shape == (40, 52) and sketch_a.dtype == np.uint8
@@ -101,6 +108,7 @@ def test_export_then_translate_end_to_end(tmp_path, capsys):
         == 0
     )
     assert np.array_equal(cv2.imread(str(out2 / "a.png"), cv2.IMREAD_UNCHANGED), sketch_a)
+    assert not (out2 / "failures.jsonl").exists()
 
 
 def test_usage_errors(tmp_path, capsys):
@@ -150,8 +158,6 @@ def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path)
 def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, capsys):
     """--resume skips a sketch only when its PNG text says this translator, precision and
     preprocessing made it; the finished folder has the bytes of one uninterrupted run."""
-    import json
-
     from PIL import Image
 
     from sketchify.translate.checkpoints import PreprocessConfig, save_translator
