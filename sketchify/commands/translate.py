@@ -227,9 +227,10 @@ def _translate(args: argparse.Namespace) -> int:
     made_by = _made_by(translator)
     for item, reason in failed:
         _report(item, reason)
-    batches = _batches(files, args.batch_size)
-    done = _already_done(out_dir, batches, made_by) if args.resume else set()
-    batches = _batches([f for f in files if f not in done], args.batch_size)
+    items = _items(files)
+    done = _already_done(out_dir, items, made_by) if args.resume else set()
+    todo = [item for item in items if item[1] is not None or item[0] not in done]
+    batches = [todo[k : k + args.batch_size] for k in range(0, len(todo), args.batch_size)]
     written = 0
     bar = progress_bar(len(files), "translate", "img")
     bar.update(len(done))
@@ -277,19 +278,19 @@ def _write_failures(out_dir: Path, failed: list[tuple[str, str]]) -> None:
     atomic_write_bytes(path, "".join(lines).encode())
 
 
-def _already_done(out_dir: Path, batches, made_by: str) -> set[Path]:
+def _already_done(out_dir: Path, items: list[tuple[Path, str | None]], made_by: str) -> set[Path]:
     """Inputs whose sketch is in ``out_dir`` with this provenance (never a clashing name)."""
     return {
         path
-        for batch in batches
-        for path, taken in batch
+        for path, taken in items
         if taken is None and _png_text(out_dir / (path.stem + ".png")) == made_by
     }
 
 
-def _batches(files: list[Path], size: int) -> list[list[tuple[Path, str | None]]]:
-    """Inputs in batches, each with the reason it cannot be written (its output name is taken
-    by an earlier input) or None; decided up front, so background reading keeps the order."""
+def _items(files: list[Path]) -> list[tuple[Path, str | None]]:
+    """Each input with the reason it cannot be written (its output name is taken by an earlier
+    input) or None; decided up front over all inputs (skipped ones too), so background reading
+    keeps the order and a resumed run refuses the same names."""
     seen: dict[str, Path] = {}
     items: list[tuple[Path, str | None]] = []
     for path in files:
@@ -299,7 +300,7 @@ def _batches(files: list[Path], size: int) -> list[list[tuple[Path, str | None]]
         else:
             seen[name] = path
             items.append((path, None))
-    return [items[k : k + size] for k in range(0, len(items), size)]
+    return items
 
 
 def _read_batch(items: list[tuple[Path, str | None]]):

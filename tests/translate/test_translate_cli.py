@@ -192,3 +192,25 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
     assert {name: (out / name).stat().st_mtime_ns for name in kept} == kept  # not rewritten
     for i in range(5):
         assert (out / f"f{i}.png").read_bytes() == (whole / f"f{i}.png").read_bytes(), i
+
+
+def test_resume_still_refuses_a_name_that_a_skipped_input_took(tmp_path, capsys):
+    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
+
+    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "t.safetensors"
+    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
+    src = tmp_path / "in"
+    src.mkdir()
+    cv2.imwrite(str(src / "a.jpg"), scene(30, 40, 1))  # both want out/a.png; a.jpg sorts first
+    cv2.imwrite(str(src / "a.png"), scene(30, 40, 2))
+    out = tmp_path / "out"
+    args = ["translate", str(src), "--out", str(out), "--translator", str(ckpt), "--threads", "1"]
+    assert main(args) == 3
+    first = (out / "a.png").read_bytes()
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 3  # a.jpg's sketch kept, a.png refused again
+    assert "0 sketches, 1 already there" in capsys.readouterr().out
+    assert (out / "a.png").read_bytes() == first
+    assert "already written for" in (out / "failures.jsonl").read_text()
