@@ -86,8 +86,7 @@ def _setup_logging(debug: bool) -> None:
 
 def entry() -> None:
     """The console script (and ``python -m sketchify``): ``main``, then exit with its code."""
-    fast: list[bool] = []
-    code = main(fast_exit=fast)
+    code, fast = _run(None)
     if fast:
         logging.shutdown()
         for stream in (sys.stdout, sys.stderr):
@@ -98,33 +97,34 @@ def entry() -> None:
     sys.exit(code)
 
 
-def main(argv: Sequence[str] | None = None, fast_exit: list[bool] | None = None) -> int:
-    """Run one command; ``fast_exit`` (the console script's) gets True appended when the
-    command ran to its end and may skip the interpreter's teardown."""
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command and return its exit code (never exits)."""
+    return _run(argv)[0]
+
+
+def _run(argv: Sequence[str] | None) -> tuple[int, bool]:
+    """(exit code, whether the command ran to its end and may skip the interpreter's teardown)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
+        return 2, False
     _setup_logging(args.debug)
     try:
-        code = int(args.func(args) or 0)
-        if fast_exit is not None and args.fast_exit:
-            fast_exit.append(True)
-        return code
+        return int(args.func(args) or 0), args.fast_exit
     except UsageError as err:
         if args.debug:
             raise
         print(f"sketchify {args.command}: error: {err}", file=sys.stderr)
-        return 2
+        return 2, False
     except SketchifyError as err:
         if args.debug:
             raise
         print(f"sketchify {args.command}: error: {err}", file=sys.stderr)
-        return 1
+        return 1, False
     except KeyboardInterrupt:
         print(f"sketchify {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 130, False
     except Exception as err:  # a bug: still one line unless --debug
         if args.debug:
             raise
@@ -133,7 +133,7 @@ def main(argv: Sequence[str] | None = None, fast_exit: list[bool] | None = None)
             "(rerun with --debug for the traceback)",
             file=sys.stderr,
         )
-        return 1
+        return 1, False
 
 
 if __name__ == "__main__":

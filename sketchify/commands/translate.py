@@ -283,8 +283,13 @@ def _already_done(out_dir: Path, items: list[tuple[Path, str | None]], made_by: 
     return {
         path
         for path, taken in items
-        if taken is None and _png_text(out_dir / (path.stem + ".png")) == made_by
+        if taken is None and _png_text(out_dir / _sketch_name(path)) == made_by
     }
+
+
+def _sketch_name(path: Path) -> str:
+    """The name of an input's sketch in --out."""
+    return path.stem + ".png"
 
 
 def _items(files: list[Path]) -> list[tuple[Path, str | None]]:
@@ -294,7 +299,7 @@ def _items(files: list[Path]) -> list[tuple[Path, str | None]]:
     seen: dict[str, Path] = {}
     items: list[tuple[Path, str | None]] = []
     for path in files:
-        name = path.stem + ".png"
+        name = _sketch_name(path)
         if name in seen:
             items.append((path, f"output {name} already written for {seen[name]}"))
         else:
@@ -320,7 +325,7 @@ def _read_batch(items: list[tuple[Path, str | None]]):
 
 def _write_batch(out_dir: Path, paths: list[Path], sketches, made_by: str) -> int:
     for path, sketch in zip(paths, sketches, strict=True):
-        _write_png(out_dir / (path.stem + ".png"), sketch, made_by)
+        _write_png(out_dir / _sketch_name(path), sketch, made_by)
     return len(paths)
 
 

@@ -33,6 +33,21 @@ def scene(h: int, w: int, seed: int) -> np.ndarray:
     return img
 
 
+def tiny_translator_and_scenes(tmp_path, n: int):
+    """(a resnet_6blocks ngf 4 at 32 px saved as ours, a folder of n scenes f0.png, f1.png, ...)."""
+    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
+
+    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "t.safetensors"
+    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(src / f"f{i}.png"), scene(30, 40, i))
+    return ckpt, src
+
+
 def test_export_then_translate_end_to_end(tmp_path, capsys):
     pth = tmp_path / "latest_net_G.pth"
     write_photosketch_pth(pth)
@@ -128,16 +143,7 @@ def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path)
     import subprocess
     import sys
 
-    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-
-    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
-    torch.manual_seed(0)
-    ckpt = tmp_path / "t.safetensors"
-    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
-    src = tmp_path / "in"
-    src.mkdir()
-    for i in range(3):
-        cv2.imwrite(str(src / f"f{i}.png"), scene(30, 40, i))
+    ckpt, src = tiny_translator_and_scenes(tmp_path, 3)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "sketchify", "translate", str(src), str(tmp_path / "missing.png")]
     proc = subprocess.run(
@@ -160,16 +166,7 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
     preprocessing made it; the finished folder has the bytes of one uninterrupted run."""
     from PIL import Image
 
-    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-
-    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
-    torch.manual_seed(0)
-    ckpt = tmp_path / "t.safetensors"
-    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
-    src = tmp_path / "in"
-    src.mkdir()
-    for i in range(5):
-        cv2.imwrite(str(src / f"f{i}.png"), scene(30, 40, i))
+    ckpt, src = tiny_translator_and_scenes(tmp_path, 5)
     common = ["--translator", str(ckpt), "--threads", "1", "--batch-size", "2"]
 
     whole = tmp_path / "whole"
@@ -195,14 +192,7 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
 
 
 def test_resume_still_refuses_a_name_that_a_skipped_input_took(tmp_path, capsys):
-    from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-
-    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
-    torch.manual_seed(0)
-    ckpt = tmp_path / "t.safetensors"
-    save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
-    src = tmp_path / "in"
-    src.mkdir()
+    ckpt, src = tiny_translator_and_scenes(tmp_path, 0)
     cv2.imwrite(str(src / "a.jpg"), scene(30, 40, 1))  # both want out/a.png; a.jpg sorts first
     cv2.imwrite(str(src / "a.png"), scene(30, 40, 2))
     out = tmp_path / "out"
