@@ -1,8 +1,9 @@
 """``sketchify translate IMAGE... --out DIR``: line sketches with the translator T.
 
 Writes ``DIR/<input stem>.png`` (8-bit gray, the input's size) per input, atomically, each with a
-``tEXt`` chunk ``sketchify`` naming what made it (translator sha256, precision, generator and
-preprocessing: everything besides the image that decides its bytes). An image that cannot be
+``tEXt`` chunk ``sketchify`` naming what made it (translator sha256, precision, generator,
+preprocessing and, for ``fast``, which kernels ran the trunk: everything besides the image that
+decides its bytes). An image that cannot be
 read is reported on one line naming it and in ``DIR/failures.jsonl``; the others are still
 translated and the exit code is 3.
 ``--resume`` skips inputs whose sketch is there with the same ``sketchify`` text, so a run cut
@@ -163,6 +164,8 @@ def _made_by(translator) -> str:
         "generator": cfg["generator"],
         "preprocess": cfg["preprocess"],
     }
+    if translator.precision == "fast":  # the native trunk or torch's: they round differently
+        record["kernels"] = translator.kernels
     return json.dumps(record, sort_keys=True, separators=(",", ":"))
 
 

@@ -44,9 +44,11 @@ from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translato
 from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
+from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import resize_bicubic
-from sketchify.translate.winograd import TapConv, WinogradConv3x3
+from sketchify.translate.trunk import FusedResnetTrunk, fusable
+from sketchify.translate.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
 
 Step = Callable[[torch.Tensor], torch.Tensor]
 
@@ -184,32 +186,51 @@ def _channels_last(dtype: torch.dtype, winograd: bool) -> bool:
 
 
 def compile_generator(
-    net: nn.Module, dtype: torch.dtype, device: torch.device, winograd: bool = False
+    net: nn.Module,
+    dtype: torch.dtype,
+    device: torch.device,
+    winograd: bool = False,
+    native: Kernels | None = None,
 ) -> list[Step]:
     """The generator's module tree as a flat list of fused inference steps (sharing nothing).
 
     ``winograd``: run stride-1 3x3 convs as Winograd F(8x8, 3x3) and convs with a few outputs
-    as tap GEMMs (``winograd.py``); fp32 only.
+    as tap GEMMs (``winograd.py``); fp32 only. ``native``: with ``winograd`` on CPU, each run of
+    residual blocks becomes one ``FusedResnetTrunk`` on these kernels (``trunk.py``).
     """
     children = list(net.children())
     if len(children) != 1:
         raise TranslatorError(f"unexpected generator layout {type(net).__name__}")
+    if not (winograd and device.type == "cpu"):
+        native = None
     return _compile(
         list(children[0].children()) if isinstance(children[0], nn.Sequential) else children,
         dtype,
         device,
         winograd,
+        native,
     )
 
 
 def _compile(
-    modules: Sequence[nn.Module], dtype: torch.dtype, device: torch.device, winograd: bool
+    modules: Sequence[nn.Module],
+    dtype: torch.dtype,
+    device: torch.device,
+    winograd: bool,
+    native: Kernels | None = None,
 ) -> list[Step]:
     steps: list[Step] = []
     i = 0
     while i < len(modules):
         m = modules[i]
         nxt = modules[i + 1] if i + 1 < len(modules) else None
+        if native is not None and fusable(m):
+            run = 1
+            while i + run < len(modules) and fusable(modules[i + run]):
+                run += 1
+            steps.append(FusedResnetTrunk(list(modules[i : i + run]), native))
+            i += run
+            continue
         if isinstance(m, nn.ReflectionPad2d):
             steps.append(_pad(int(m.padding[0])))
         elif winograd and _winograd_ok(m):
@@ -237,10 +258,10 @@ def _compile(
         elif isinstance(m, ResnetBlock):
             steps.append(_residual(_compile(list(m.conv_block), dtype, device, winograd)))
         elif isinstance(m, UnetSkipConnectionBlock):
-            inner = _compile(list(m.model), dtype, device, winograd)
+            inner = _compile(list(m.model), dtype, device, winograd, native)
             steps.extend(inner) if m.outermost else steps.append(_skip(inner))
         elif isinstance(m, nn.Sequential):
-            steps.extend(_compile(list(m), dtype, device, winograd))
+            steps.extend(_compile(list(m), dtype, device, winograd, native))
         else:
             raise TranslatorError(f"cannot run module {type(m).__name__} at inference")
         i += 1
@@ -279,12 +300,15 @@ class Translator:
         if self.device.type == "cpu":
             torch.set_num_threads(self.threads)
         self.dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        fast_cpu = self.precision == "fast" and self.device.type == "cpu"
+        self.native = kernels(DEFAULT_TILE) if fast_cpu else None
         with torch.inference_mode():
             self._steps = compile_generator(
                 checkpoint.build(copy=False),
                 self.dtype,
                 self.device,
                 winograd=self.precision == "fast",
+                native=self.native,
             )
 
     @classmethod
@@ -328,6 +352,15 @@ class Translator:
         cfg = self.checkpoint.config()
         cfg["inference"] = {"precision": self.precision, "device": str(self.device)}
         return cfg
+
+    @property
+    def kernels(self) -> str:
+        """What runs the ``fast`` trunk: ``native`` (``native.py``, compiled here) or ``torch``
+        (the two round differently; ``translate`` records it in each sketch's provenance).
+        Machine-given like the BLAS, so not part of ``config``, which relabel's manifest
+        predicts from the checkpoint's header alone."""
+        return "native" if self.native is not None else "torch"
+
 
     @property
     def load_size(self) -> int:

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from sketchify.cli import main
+from sketchify.translate import native
 from sketchify.translate.checkpoints import load_translator
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
@@ -173,6 +174,8 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
     assert main(["translate", str(src), "--out", str(whole), *common]) == 0
     made = json.loads(Image.open(whole / "f0.png").text["sketchify"])
     assert made["precision"] in ("fast", "bf16")  # what auto resolved to, never "auto"
+    assert made.get("kernels", "n/a") == ("n/a" if made["precision"] == "bf16" else
+                                          "native" if native.kernels(8) else "torch")  # fmt: skip
     assert made["translator_sha256"] == load_translator(ckpt).sha256
 
     out = tmp_path / "out"  # a run cut short: f0, f1 made; f2 by another precision; f3 torn

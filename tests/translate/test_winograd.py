@@ -8,6 +8,7 @@ import torch
 from cpu_fixtures import CPUS, fake_cpu
 from torch.nn import functional as F
 
+from sketchify.translate import native
 from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
@@ -121,6 +122,9 @@ def test_fast_precision_is_within_float_noise_of_fp32():
 
 
 def test_fast_path_runs_winograd_in_the_residual_blocks(monkeypatch):
+    """The torch path (no compiler, or SKETCHIFY_NATIVE=0; test_native.py covers the other)."""
+    monkeypatch.setenv(native.ENV_SWITCH, "0")
+    native.kernels.cache_clear()
     calls = []
     real = WinogradConv3x3._one
 
@@ -131,7 +135,10 @@ def test_fast_path_runs_winograd_in_the_residual_blocks(monkeypatch):
         return real(self, x)
 
     monkeypatch.setattr(WinogradConv3x3, "_one", counting)
-    Translator(_checkpoint(), precision="fast", num_threads=1).translate(_photos()[:1])
+    try:
+        Translator(_checkpoint(), precision="fast", num_threads=1).translate(_photos()[:1])
+    finally:
+        native.kernels.cache_clear()
     assert len(calls) == 18  # 9 blocks x 2 convs, at 36/4 = 9 plus the reflection padding
     assert set(calls) == {(16, 11, 11)}
 

@@ -1,0 +1,337 @@
+"""Native kernels for the ``fast`` path's residual trunk: Winograd transforms fused with the norms.
+
+In plain torch each step of a residual block is its own pass over a 4 MB map (reflection pad,
+gather of overlapping tiles, two 1-D transform passes, the GEMMs, two more passes and a scatter,
+the norm's statistics, its affine, the residual add): on one core the passes cost as much as the
+GEMMs. These kernels do, per 10x10 tile and per block of channels, in L1: the gather (with the
+previous norm's affine and ReLU applied on the way in, zeros past the edge) and both passes of
+B^T d B; and, from the GEMMs' products, both passes of A^T p A, the bias, the store into a
+(padded) map and the norm's statistics. The GEMMs stay torch's (MKL).
+
+The C source is generated here from the same fp32 transform matrices the torch path uses, so each
+coefficient is a literal and the compiler drops the zeros and ones; it is compiled once per machine
+with the system's C compiler (``$CC``, else ``cc``) at ``-O3 -march=native`` into the user's cache
+(``$XDG_CACHE_HOME/sketchify/native``, else ``~/.cache/...``), keyed by the source, the compiler
+and the CPU's flags, and loaded with ctypes (which releases the GIL for each call, so images on
+separate cores run their kernels in parallel). Without a compiler -- or with ``SKETCHIFY_NATIVE=0``
+-- ``kernels()`` is None and the trunk runs the torch path: the same arithmetic within rounding.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from sketchify.translate.winograd import R, matrices
+
+ENV_SWITCH = "SKETCHIFY_NATIVE"
+CB = 32
+"""Channels per block: a tile's 10x10 block is 12.8 KB, two of them stay in L1."""
+
+
+def _lit(v: float) -> str:
+    """An fp32 literal exact to the bit (the torch path rounds the matrices to fp32 too)."""
+    return f"{float(np.float32(v))!r}f"
+
+
+def _transform(name: str, mat: np.ndarray, affine_relu: bool = False) -> str:
+    """``name(s, ss, d, ds)``: d[o*ds] = sum_i mat[o, i] s[i*ss], eight channels at a time (one
+    vector), every coefficient a literal (zeros dropped, ones as adds). ``affine_relu``: the
+    inputs are relu(s * a + b) (vectors ``a``, ``b``: the previous norm, applied as read)."""
+    rows, cols = mat.shape
+    if affine_relu:
+        loads = ", ".join(f"x{i} = RELU(LD(s + {i} * ss) * a + b)" for i in range(cols))
+    else:
+        loads = ", ".join(f"x{i} = LD(s + {i} * ss)" for i in range(cols))
+    body = []
+    for o in range(rows):
+        terms = []
+        for i in range(cols):
+            k = float(np.float32(mat[o, i]))
+            if k == 0.0:
+                continue
+            if k in (1.0, -1.0):
+                terms.append(("+ " if k > 0 else "- ") + f"x{i}")
+            else:
+                terms.append(("+ " if k > 0 else "- ") + f"{_lit(abs(k))} * x{i}")
+        expr = " ".join(terms) if terms else "0.0f * x0"
+        expr = expr[2:] if expr.startswith("+ ") else "-" + expr[2:]
+        body.append(f"    ST(d + {o} * ds, {expr});")
+    extra = ", v8 a, v8 b" if affine_relu else ""
+    return (
+        f"static inline void {name}(const float *restrict s, long ss, float *restrict d, long ds"
+        f"{extra}) {{\n    const v8 {loads};\n" + "\n".join(body) + "\n}\n"
+    )
+
+
+_PRELUDE = r"""
+#include <string.h>
+/* eight fp32 channels; unaligned loads and stores (any 4-byte aligned pointer) */
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v8u __attribute__((vector_size(32), aligned(4)));
+typedef int v8i __attribute__((vector_size(32)));
+#define LD(p) (*(const v8u *)(p))
+#define ST(p, v) (*(v8u *)(p) = (v))
+#define RELU(x) ((v8)((v8i)(x) & ((x) > (v8){0}))) /* max(x, 0) */
+"""
+
+_KERNELS = r"""
+/* Input transform. X: a map whose pixel (h, w) starts at X + h*sxh + w*sxw (C contiguous
+   channels, C a multiple of 8), H x W of them; tile (i, j) starts at (i*M, j*M) and spans N x N
+   pixels (zeros past the edge). scale/shift: NULL, or a per-channel affine applied to every
+   pixel read, then ReLU if relu. V: (T, N*N, C), T = th*tw, tile-major: point (a, b) of tile
+   (i, j) at ((i*tw + j)*N*N + a*N + b)*C (a tile's points are one block; the GEMMs read each
+   point's (T, C) matrix with a row stride). */
+void wino_in(const float *X, long H, long W, long sxh, long sxw, long C, long th, long tw,
+             const float *scale, const float *shift, int relu, float *V) {
+    float d[N * N * CB] __attribute__((aligned(64)));
+    float t[N * N * CB] __attribute__((aligned(64)));
+    const v8 zero = {0};
+    for (long i = 0; i < th; i++) {
+        for (long j = 0; j < tw; j++) {
+            float *tile = V + (i * tw + j) * N * N * C;
+            /* a tile inside the map is read in place (affine + ReLU, or neither, on the way) */
+            const int direct = i * M + N <= H && j * M + N <= W && (!scale || relu);
+            for (long c0 = 0; c0 < C; c0 += CB) {
+                const long cb = C - c0 < CB ? C - c0 : CB;
+                if (direct) {
+                    /* rows straight from the map: t[a][k] = sum_r BT[a][r] x[r][k] */
+                    const float *x = X + i * M * sxh + j * M * sxw + c0;
+                    for (long c = 0; c < cb; c += 8) {
+                        if (scale) {
+                            const v8 a = LD(scale + c0 + c), b = LD(shift + c0 + c);
+                            for (long k = 0; k < N; k++)
+                                tr_b_relu(x + k * sxw + c, sxh, t + k * CB + c, N * CB, a, b);
+                        } else {
+                            for (long k = 0; k < N; k++)
+                                tr_b(x + k * sxw + c, sxh, t + k * CB + c, N * CB);
+                        }
+                    }
+                } else {
+                    /* an edge tile: gather it with zeros past the edge, then the rows */
+                    for (long r = 0; r < N; r++) {
+                        const long h = i * M + r;
+                        for (long k = 0; k < N; k++) {
+                            const long w = j * M + k;
+                            float *dst = d + (r * N + k) * CB;
+                            const float *src = X + h * sxh + w * sxw + c0;
+                            for (long c = 0; c < cb; c += 8) {
+                                v8 x = zero;
+                                if (h < H && w < W) {
+                                    x = LD(src + c);
+                                    if (scale) x = x * LD(scale + c0 + c) + LD(shift + c0 + c);
+                                    if (scale && relu) x = RELU(x);
+                                }
+                                ST(dst + c, x);
+                            }
+                        }
+                    }
+                    for (long c = 0; c < cb; c += 8)
+                        for (long k = 0; k < N; k++)
+                            tr_b(d + k * CB + c, N * CB, t + k * CB + c, N * CB);
+                }
+                /* columns: V[a][b] = sum_k BT[b][k] t[a][k] */
+                for (long c = 0; c < cb; c += 8)
+                    for (long a = 0; a < N; a++)
+                        tr_b(t + a * N * CB + c, CB, tile + a * N * C + c0 + c, C);
+            }
+        }
+    }
+}
+
+/* Output transform. P: (T, N*N, C) products, tile-major as V; Y: OH x OW outputs, pixel (h, w)
+   at Y + h*syh + w*syw; tile (i, j) writes its M x M outputs at (i*M, j*M) (cropped at the edge),
+   plus bias (or NULL). stats: NULL, or 3*C doubles [K, S1, S2]: K is each channel's first output,
+   S1 and S2 add up (y - K) and (y - K)^2 over all outputs (shifted sums: the variance keeps its
+   digits when the mean is large). */
+void wino_out(const float *P, long th, long tw, long C, const float *bias, float *Y, long OH,
+              long OW, long syh, long syw, double *stats) {
+    float s[N * M * CB] __attribute__((aligned(64)));
+    float o[M * M * CB] __attribute__((aligned(64)));
+    const v8 zero = {0};
+    for (long i = 0; i < th; i++) {
+        for (long j = 0; j < tw; j++) {
+            const float *tile = P + (i * tw + j) * N * N * C;
+            const long ph = OH - i * M < M ? OH - i * M : M, pw = OW - j * M < M ? OW - j * M : M;
+            for (long c0 = 0; c0 < C; c0 += CB) {
+                const long cb = C - c0 < CB ? C - c0 : CB;
+                for (long c = 0; c < cb; c += 8) {
+                    /* s[a][q] = sum_b AT[q][b] P[a][b]; o[p][q] = sum_a AT[p][a] s[a][q] */
+                    for (long a = 0; a < N; a++)
+                        tr_a(tile + a * N * C + c0 + c, C, s + a * M * CB + c, CB);
+                    for (long q = 0; q < M; q++) tr_a(s + q * CB + c, M * CB, o + q * CB + c, M * CB);
+                    const v8 b = bias ? LD(bias + c0 + c) : zero;
+                    v8 pivot = zero, s1 = zero, s2 = zero;
+                    if (stats) {
+                        if (i == 0 && j == 0)
+                            for (long e = 0; e < 8; e++) stats[c0 + c + e] = o[c + e] + b[e];
+                        for (long e = 0; e < 8; e++) pivot[e] = (float)stats[c0 + c + e];
+                    }
+                    for (long p = 0; p < ph; p++) {
+                        float *row = Y + (i * M + p) * syh + j * M * syw + c0 + c;
+                        for (long q = 0; q < pw; q++) {
+                            const v8 y = LD(o + (p * M + q) * CB + c) + b;
+                            ST(row + q * syw, y);
+                            const v8 e = y - pivot;
+                            s1 += e;
+                            s2 += e * e;
+                        }
+                    }
+                    if (stats) {
+                        for (long e = 0; e < 8; e++) {
+                            stats[C + c0 + c + e] += s1[e];
+                            stats[2 * C + c0 + c + e] += s2[e];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/* X[h, w] += Z[h, w] * scale + shift over H x W pixels of C channels (the residual add of a
+   block's normalized second conv). */
+void residual(float *X, long sxh, long sxw, const float *Z, long szh, long szw, long H, long W,
+              long C, const float *scale, const float *shift) {
+    for (long h = 0; h < H; h++) {
+        for (long w = 0; w < W; w++) {
+            float *x = X + h * sxh + w * sxw;
+            const float *z = Z + h * szh + w * szw;
+            for (long c = 0; c < C; c += 8) ST(x + c, LD(x + c) + LD(z + c) * LD(scale + c) + LD(shift + c));
+        }
+    }
+}
+
+/* Reflection padding by one pixel, in place: P is (H+2) x (W+2) pixels whose interior is set. */
+void reflect1(float *P, long Hp, long Wp, long sph, long spw, long C) {
+    const size_t bytes = sizeof(float) * C;
+    for (long h = 1; h < Hp - 1; h++) {
+        float *row = P + h * sph;
+        memcpy(row, row + 2 * spw, bytes);
+        memcpy(row + (Wp - 1) * spw, row + (Wp - 3) * spw, bytes);
+    }
+    for (long w = 0; w < Wp; w++) {
+        memcpy(P + w * spw, P + 2 * sph + w * spw, bytes);
+        memcpy(P + (Hp - 1) * sph + w * spw, P + (Hp - 3) * sph + w * spw, bytes);
+    }
+}
+"""
+
+
+def source(m: int) -> str:
+    """The C source of the kernels for F(m x m, 3 x 3)."""
+    at, _, bt = matrices(m)
+    n = m + R - 1
+    head = f"#define M {m}\n#define N {n}\n#define CB {CB}\n"
+    return (
+        head + _PRELUDE + _transform("tr_b", bt) + _transform("tr_b_relu", bt, affine_relu=True)
+        + _transform("tr_a", at) + _KERNELS
+    )
+
+
+class Kernels:
+    """The compiled kernels for one tile size, with ctypes signatures."""
+
+    def __init__(self, lib: ctypes.CDLL, m: int, path: Path) -> None:
+        self.m, self.n, self.path = m, m + R - 1, path
+        p, i, d = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
+        self.wino_in = lib.wino_in
+        self.wino_in.argtypes = [p, i, i, i, i, i, i, i, p, p, d, p]
+        self.wino_out = lib.wino_out
+        self.wino_out.argtypes = [p, i, i, i, p, p, i, i, i, i, p]
+        self.residual = lib.residual
+        self.residual.argtypes = [p, i, i, p, i, i, i, i, i, p, p]
+        self.reflect1 = lib.reflect1
+        self.reflect1.argtypes = [p, i, i, i, i, i]
+        for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1):
+            fn.restype = None
+
+
+def enabled() -> bool:
+    return os.environ.get(ENV_SWITCH, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "sketchify" / "native"
+
+
+@lru_cache(maxsize=4)
+def kernels(m: int) -> Kernels | None:
+    """The kernels for F(m x m, 3 x 3), compiled on first use; None where they cannot be."""
+    if not enabled():
+        return None
+    try:
+        return _load(m)
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None  # no compiler, a read-only home, a failed build: the torch path runs
+
+
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+def _load(m: int) -> Kernels | None:
+    cc = _compiler()
+    if cc is None:
+        return None
+    src = source(m)
+    flags = ["-O3", "-march=native", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
+    version = subprocess.run(
+        [cc, "--version"], capture_output=True, text=True, timeout=30, check=True
+    ).stdout
+    key = hashlib.sha256(
+        "\0".join([src, cc, version, " ".join(flags), _cpu_flags()]).encode()
+    ).hexdigest()[:24]
+    out = cache_dir() / f"winograd_f{m}_{key}.so"
+    if not out.is_file():
+        out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        with open(out.parent / ".lock", "w") as lock:
+            _lock(lock)  # relabel's workers start together: one compiles, the others wait
+            if not out.is_file():
+                _build(cc, flags, src, out)
+    return Kernels(ctypes.CDLL(str(out)), m, out)
+
+
+def _lock(f) -> None:
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: concurrent builders each rename a whole file anyway
+        return
+    fcntl.flock(f, fcntl.LOCK_EX)
+
+
+def _cpu_flags() -> str:
+    """The CPU's flags line (``-march=native`` builds for it): part of the cache key."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor()
+
+
+def _build(cc: str, flags: list[str], src: str, out: Path) -> None:
+    """Compile ``src`` to ``out`` atomically (concurrent builders each rename a whole file)."""
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        c_file = Path(tmp) / "kernels.c"
+        c_file.write_text(src)
+        so = Path(tmp) / out.name
+        subprocess.run(
+            [cc, *flags, "-o", str(so), str(c_file)],
+            capture_output=True,
+            timeout=300,
+            check=True,
+        )
+        os.replace(so, out)

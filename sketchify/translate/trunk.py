@@ -1,0 +1,148 @@
+"""The ``fast`` path's residual trunk as one step: Winograd convs with their norms fused (native).
+
+A ResNet generator's trunk is n blocks of ``x + norm(conv(pad(relu(norm(conv(pad(x)))))))`` on
+one (C, H/4, W/4) map. Step by step in torch every op is a pass over that map; here, per image
+and on one core, the blocks run on two reflection-padded buffers and the native kernels
+(``native.py``): conv 1's outputs go straight into the interior of a padded buffer with their
+norm's statistics gathered on the way out; the norm's affine and the ReLU apply as conv 2 reads
+its tiles (reflection padding commutes with both); conv 2's normalized outputs are added into the
+block's input buffer, which is re-padded in place for the next block. The GEMMs are torch's bmm.
+
+Same arithmetic as the step-by-step ``fast`` path (Winograd F(8x8, 3x3), fp32, per-sample norms
+with the biased variance), summed in another order: outputs agree with it to ~1e-5 of a map's
+scale and with the exact ``fp32`` path as closely as it does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from sketchify.translate.generators import ResnetBlock
+from sketchify.translate.native import Kernels
+from sketchify.translate.winograd import DEFAULT_TILE, WinogradConv3x3
+
+
+@dataclass(frozen=True)
+class _Norm:
+    """A per-sample norm's constants: affine weight and bias (None: not affine) and eps."""
+
+    weight: np.ndarray | None
+    bias: np.ndarray | None
+    eps: float
+
+    def affine(self, stats: np.ndarray, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(scale, shift) with norm(y) = y * scale + shift, from the kernels' shifted sums."""
+        pivot, s1, s2 = stats
+        mean1 = s1 / count
+        var = np.maximum(s2 / count - mean1 * mean1, 0.0)  # biased, as batch-of-one BN
+        scale = 1.0 / np.sqrt(var + self.eps)
+        if self.weight is not None:
+            scale = scale * self.weight
+        shift = -(pivot + mean1) * scale
+        if self.bias is not None:
+            shift = shift + self.bias
+        return torch.from_numpy(scale.astype(np.float32)), torch.from_numpy(shift.astype(np.float32))
+
+
+def _as64(t: torch.Tensor | None) -> np.ndarray | None:
+    return None if t is None else t.detach().double().cpu().numpy()
+
+
+def _norm(m: nn.Module) -> _Norm:
+    return _Norm(_as64(getattr(m, "weight", None)), _as64(getattr(m, "bias", None)), float(m.eps))
+
+
+def fusable(block: nn.Module) -> bool:
+    """A reflection-padded residual block with per-sample norms and a multiple of 8 channels
+    (every pix2pix ResNet's but ``norm none``): pad, conv 3x3, norm, ReLU, pad, conv 3x3, norm."""
+    if not isinstance(block, ResnetBlock):
+        return False
+    mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]  # off at inference
+    norms = (nn.BatchNorm2d, nn.InstanceNorm2d)
+    want = (nn.ReflectionPad2d, nn.Conv2d, norms, nn.ReLU, nn.ReflectionPad2d, nn.Conv2d, norms)
+    if len(mods) != len(want) or not all(isinstance(m, k) for m, k in zip(mods, want, strict=True)):
+        return False
+    pads, convs = (mods[0], mods[4]), (mods[1], mods[5])
+    return all(tuple(p.padding) == (1, 1, 1, 1) for p in pads) and all(
+        c.kernel_size == (3, 3) and c.stride == (1, 1) and c.padding == (0, 0) and c.groups == 1
+        and c.dilation == (1, 1) and c.in_channels == c.out_channels and c.in_channels % 8 == 0
+        for c in convs
+    )  # fmt: skip
+
+
+class _Block:
+    def __init__(self, block: ResnetBlock) -> None:
+        mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]
+        conv1, norm1, conv2, norm2 = mods[1], mods[2], mods[5], mods[6]
+        self.conv1 = WinogradConv3x3(conv1.weight.detach().float(), conv1.bias, DEFAULT_TILE)
+        self.conv2 = WinogradConv3x3(conv2.weight.detach().float(), conv2.bias, DEFAULT_TILE)
+        self.norm1, self.norm2 = _norm(norm1), _norm(norm2)
+
+
+def _ptr(t: torch.Tensor | np.ndarray) -> int:
+    return t.data_ptr() if isinstance(t, torch.Tensor) else t.ctypes.data
+
+
+class FusedResnetTrunk:
+    """Consecutive ``fusable`` ResNet blocks as one inference step, (B, C, H, W) fp32 ->
+    (B, C, H, W) channels-last, image by image."""
+
+    def __init__(self, blocks: list[nn.Module], kernels: Kernels) -> None:
+        if not blocks or not all(fusable(b) for b in blocks):
+            raise ValueError("FusedResnetTrunk needs fusable ResnetBlocks")
+        if kernels.m != DEFAULT_TILE:
+            raise ValueError(f"kernels for F({kernels.m}) where the trunk uses F({DEFAULT_TILE})")
+        self.k = kernels
+        self.blocks = [_Block(b) for b in blocks]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        out = [self._one(x[i]) for i in range(x.shape[0])]
+        return out[0] if len(out) == 1 else torch.cat(out)
+
+    def _one(self, x: torch.Tensor) -> torch.Tensor:  # (C, H, W) -> (1, C, H, W) channels-last
+        k, m, n = self.k, self.k.m, self.k.n
+        c, h, w = x.shape
+        th, tw = -(-h // m), -(-w // m)
+        t = th * tw
+        hp, wp = h + 2, w + 2
+        row, px = wp * c, c  # strides of a padded buffer, in floats
+        x = x.float()
+        p = x.new_empty(hp, wp, c)  # the block's input, reflection-padded
+        q = x.new_empty(hp, wp, c)  # conv 1's raw output, reflection-padded
+        z = x.new_empty(h, w, c)  # conv 2's raw output
+        # tile-major (T, n*n, C): the kernels read and write a tile's points as one block, and
+        # bmm takes each point's (T, C) matrix with a row stride (as fast as contiguous ones)
+        v = x.new_empty(t, n * n, c)
+        prod = x.new_empty(t, n * n, c)
+        v_points, prod_points = v.permute(1, 0, 2), prod.permute(1, 0, 2)
+        stats = np.zeros((3, c))
+        p[1:-1, 1:-1].copy_(x.permute(1, 2, 0))
+        k.reflect1(_ptr(p), hp, wp, row, px, c)
+        interior_p, interior_q = _ptr(p) + 4 * (row + px), _ptr(q) + 4 * (row + px)
+        for blk in self.blocks:
+            k.wino_in(_ptr(p), hp, wp, row, px, c, th, tw, None, None, 0, _ptr(v))
+            torch.bmm(v_points, blk.conv1.u, out=prod_points)
+            stats[:] = 0.0
+            k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv1), interior_q, h, w, row, px,
+                       _ptr(stats))  # fmt: skip
+            k.reflect1(_ptr(q), hp, wp, row, px, c)
+            scale, shift = blk.norm1.affine(stats, h * w)
+            k.wino_in(_ptr(q), hp, wp, row, px, c, th, tw, _ptr(scale), _ptr(shift), 1, _ptr(v))
+            torch.bmm(v_points, blk.conv2.u, out=prod_points)
+            stats[:] = 0.0
+            k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv2), _ptr(z), h, w, w * c, c,
+                       _ptr(stats))  # fmt: skip
+            scale, shift = blk.norm2.affine(stats, h * w)
+            k.residual(interior_p, row, px, _ptr(z), w * c, c, h, w, c, _ptr(scale), _ptr(shift))
+            k.reflect1(_ptr(p), hp, wp, row, px, c)
+        y = x.new_empty(1, h, w, c)
+        y[0].copy_(p[1:-1, 1:-1])
+        return y.permute(0, 3, 1, 2)  # (1, C, H, W) with channels-last strides
+
+
+def _bias(conv: WinogradConv3x3) -> int | None:
+    return None if conv.bias is None else _ptr(conv.bias)

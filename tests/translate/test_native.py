@@ -1,0 +1,216 @@
+"""The native trunk kernels (``native.py``, ``trunk.py``) against torch's own arithmetic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from sketchify.translate import native
+from sketchify.translate.generators import GeneratorConfig, ResnetBlock, build_generator
+from sketchify.translate.translator import Translator, _compile, _run
+from sketchify.translate.trunk import FusedResnetTrunk, fusable
+from sketchify.translate.winograd import WinogradConv3x3
+
+K = native.kernels(8)
+needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler: the torch path runs")
+
+
+def _ptr(t) -> int:
+    return t.data_ptr() if isinstance(t, torch.Tensor) else t.ctypes.data
+
+
+def _conv(x: torch.Tensor, conv: WinogradConv3x3, scale=None, shift=None) -> tuple:
+    """One native conv of a (H, W, C) map: (output (H-2, W-2, C), the kernels' stats)."""
+    h, w, c = x.shape
+    oh, ow, m = h - 2, w - 2, K.m
+    th, tw = -(-oh // m), -(-ow // m)
+    v = torch.empty(th * tw, K.n * K.n, c)
+    prod = torch.empty(th * tw, K.n * K.n, conv.cout)
+    affine = (None, None, 0) if scale is None else (_ptr(scale), _ptr(shift), 1)
+    K.wino_in(_ptr(x), h, w, w * c, c, c, th, tw, *affine, _ptr(v))
+    torch.bmm(v.permute(1, 0, 2), conv.u, out=prod.permute(1, 0, 2))
+    y = torch.full((oh, ow, conv.cout), float("nan"))
+    stats = np.zeros((3, conv.cout))
+    bias = None if conv.bias is None else _ptr(conv.bias)
+    K.wino_out(_ptr(prod), th, tw, conv.cout, bias, _ptr(y), oh, ow, ow * conv.cout,
+               conv.cout, _ptr(stats))  # fmt: skip
+    return y, stats
+
+
+@needs_compiler
+@pytest.mark.parametrize(("c", "h", "w"), [(16, 66, 66), (8, 13, 21), (24, 3, 3), (32, 18, 10)])
+def test_native_conv_equals_direct_conv(c, h, w):
+    """Tiles inside, tiles past the edge (zeros in, outputs cropped), one-tile maps."""
+    gen = torch.Generator().manual_seed(c + h)
+    x = torch.randn(h, w, c, generator=gen)
+    weight = torch.randn(c, c, 3, 3, generator=gen) / (3 * c**0.5)
+    bias = torch.randn(c, generator=gen)
+    for b in (bias, None):
+        conv = WinogradConv3x3(weight, b)
+        y, _ = _conv(x, conv)
+        ref = F.conv2d(x.permute(2, 0, 1)[None].double(), weight.double(),
+                       None if b is None else b.double())[0].permute(1, 2, 0)  # fmt: skip
+        assert not y.isnan().any()  # every output written, none past the map
+        err = (y.double() - ref).abs().max()
+        assert err <= 1e-3 * ref.abs().max()  # F(8x8)'s own error; a misplaced tile is O(1)
+        torch_path = conv(x.permute(2, 0, 1)[None])[0].permute(1, 2, 0)
+        assert err <= 2 * (torch_path.double() - ref).abs().max()  # as exact as the torch path
+
+
+@needs_compiler
+def test_native_conv_applies_the_norm_and_relu_as_it_reads():
+    gen = torch.Generator().manual_seed(5)
+    c, h, w = 16, 20, 27
+    x = torch.randn(h, w, c, generator=gen) * 3 + 1
+    scale, shift = torch.rand(c, generator=gen) + 0.5, torch.randn(c, generator=gen)
+    weight = torch.randn(c, c, 3, 3, generator=gen) / 12
+    conv = WinogradConv3x3(weight, None)
+    y, _ = _conv(x, conv, scale, shift)
+    ref = F.conv2d((x * scale + shift).relu().permute(2, 0, 1)[None].double(), weight.double())
+    ref = ref[0].permute(1, 2, 0)
+    assert (y.double() - ref).abs().max() <= 1e-3 * ref.abs().max()
+
+
+@needs_compiler
+def test_native_stats_give_the_mean_and_biased_variance_even_for_large_means():
+    gen = torch.Generator().manual_seed(6)
+    c, h, w = 8, 19, 22
+    x = torch.randn(h, w, c, generator=gen)
+    weight = torch.randn(c, c, 3, 3, generator=gen) / 10
+    bias = torch.zeros(c)
+    bias[3] = 1e4  # mean 1e4 over a spread of ~1: sums of squares around 0 would lose it
+    y, stats = _conv(x, WinogradConv3x3(weight, bias))
+    pivot, s1, s2 = stats
+    n = y.shape[0] * y.shape[1]
+    mean, var = pivot + s1 / n, s2 / n - (s1 / n) ** 2
+    ref = y.double().reshape(-1, c)
+    np.testing.assert_allclose(mean, ref.mean(0).numpy(), rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(var, ref.var(0, correction=0).numpy(), rtol=1e-4)
+
+
+@needs_compiler
+def test_residual_and_reflection_padding():
+    gen = torch.Generator().manual_seed(7)
+    c, h, w = 16, 9, 12
+    x = torch.randn(h, w, c, generator=gen)
+    z = torch.randn(h, w, c, generator=gen)
+    scale, shift = torch.randn(c, generator=gen), torch.randn(c, generator=gen)
+    p = torch.zeros(h + 2, w + 2, c)
+    p[1:-1, 1:-1] = x
+    row = (w + 2) * c
+    interior = _ptr(p) + 4 * (row + c)
+    K.residual(interior, row, c, _ptr(z), w * c, c, h, w, c, _ptr(scale), _ptr(shift))
+    K.reflect1(_ptr(p), h + 2, w + 2, row, c, c)
+    want = F.pad((x + z * scale + shift).permute(2, 0, 1)[None], (1, 1, 1, 1), mode="reflect")
+    torch.testing.assert_close(p, want[0].permute(1, 2, 0), rtol=1e-6, atol=1e-6)
+
+
+def _blocks(norm: str, dim: int = 16, n: int = 3, seed: int = 0) -> list[ResnetBlock]:
+    torch.manual_seed(seed)
+    blocks = [ResnetBlock(dim, norm, use_dropout=False) for _ in range(n)]
+    for b in blocks:
+        for m in b.modules():
+            if isinstance(m, torch.nn.Conv2d):
+                m.reset_parameters()
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.weight.data.uniform_(0.5, 1.5)
+                m.bias.data.uniform_(-0.3, 0.3)
+    return blocks
+
+
+@needs_compiler
+@pytest.mark.parametrize("norm", ["batch", "instance"])
+@pytest.mark.parametrize(("h", "w"), [(16, 16), (11, 19)])
+def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w):
+    """BatchNorm (PhotoSketch's per-image statistics, affine) and InstanceNorm (no affine, conv
+    biases); maps that do and do not split into 8x8 tiles."""
+    blocks = _blocks(norm)
+    assert all(fusable(b) for b in blocks)
+    trunk = FusedResnetTrunk(blocks, K)
+    cpu = torch.device("cpu")
+    steps = _compile(blocks, torch.float32, cpu, winograd=True)
+    exact = _compile(blocks, torch.float32, cpu, winograd=False)
+    x = torch.randn(2, 16, h, w).relu().contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        got = trunk(x)
+        want = _run(steps, x.clone())
+        ref = _run(exact, x.contiguous().clone())
+    assert got.shape == x.shape and got.is_contiguous(memory_format=torch.channels_last)
+    scale = ref.abs().max().item()
+    assert (got - want).abs().max().item() <= 2e-4 * scale
+    assert (got - ref).abs().max().item() <= 2e-3 * scale  # as close to exact as the steps are
+    with torch.inference_mode():
+        assert torch.equal(trunk(x[1:]), got[1:])  # an image's bits do not depend on its batch
+
+
+def test_blocks_the_trunk_cannot_take_are_left_to_the_steps():
+    assert not fusable(_blocks("none", n=1)[0])  # no norms: conv biases and no statistics
+    assert not fusable(_blocks("batch", dim=12, n=1)[0])  # not a multiple of 8 channels
+    assert fusable(_blocks("batch", dim=8, n=1)[0])
+
+
+def _translator_ckpt():
+    from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
+
+    cfg = GeneratorConfig("resnet_9blocks", 4, "batch", 3, 1)
+    torch.manual_seed(0)
+    net = build_generator(cfg)
+    for m in net.modules():
+        if isinstance(m, torch.nn.Conv2d | torch.nn.ConvTranspose2d):
+            m.reset_parameters()
+            m.weight.data *= 2
+    state = {k: v.clone() for k, v in net.state_dict().items()}
+    return TranslatorCheckpoint("mem.safetensors", "0" * 64, cfg, PreprocessConfig(36), {}, state)
+
+
+@needs_compiler
+def test_translator_fast_runs_the_native_trunk_and_says_so(monkeypatch):
+    ckpt = _translator_ckpt()
+    rng = np.random.default_rng(0)
+    imgs = [rng.integers(0, 255, (40, 52, 3), dtype=np.uint8) for _ in range(3)]
+    fast = Translator(ckpt, precision="fast", num_threads=1)
+    assert fast.kernels == "native"
+    assert sum(isinstance(s, FusedResnetTrunk) for s in fast._steps) == 1
+    monkeypatch.setenv(native.ENV_SWITCH, "0")
+    native.kernels.cache_clear()
+    try:
+        plain = Translator(ckpt, precision="fast", num_threads=1)
+    finally:
+        native.kernels.cache_clear()
+    assert plain.kernels == "torch"
+    assert not any(isinstance(s, FusedResnetTrunk) for s in plain._steps)
+    exact = Translator(ckpt, precision="fp32", num_threads=1)
+    want = exact.translate(imgs)
+    for got in (fast.translate(imgs), plain.translate(imgs)):  # the fast precision's tolerance
+        diffs = [np.abs(x.astype(int) - y) for x, y in zip(got, want, strict=True)]
+        assert max(d.max() for d in diffs) <= 2 and np.mean([d.mean() for d in diffs]) <= 0.05
+
+
+def test_no_compiler_or_a_failed_build_means_the_torch_path(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(native, "_compiler", lambda: None)
+    native.kernels.cache_clear()
+    try:
+        assert native.kernels(8) is None
+        native.kernels.cache_clear()
+        broken = tmp_path / "cc"  # answers --version, fails to compile
+        broken.write_text('#!/bin/sh\n[ "$1" = --version ] && echo fake-cc && exit 0\nexit 1\n')
+        broken.chmod(0o755)
+        monkeypatch.setattr(native, "_compiler", lambda: str(broken))
+        assert native.kernels(8) is None
+        assert list((tmp_path / "sketchify" / "native").glob("*.so")) == []  # nothing half-built
+    finally:
+        native.kernels.cache_clear()
+
+
+@needs_compiler
+def test_kernels_are_built_once_into_the_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    built = native._load(8)
+    assert built is not None and built.path.parent == tmp_path / "sketchify" / "native"
+    stamp = built.path.stat().st_mtime_ns
+    again = native._load(8)  # the cached build, not a second compile
+    assert again.path == built.path and again.path.stat().st_mtime_ns == stamp
+    assert built.path.parent.stat().st_mode & 0o022 == 0  # no one else may plant a library
