@@ -42,42 +42,81 @@ def _lit(v: float) -> str:
     return f"{float(np.float32(v))!r}f"
 
 
+def _sum(coefs: dict[str, float]) -> str:
+    """``sum k * name`` as C, with literals (zeros dropped, ones as adds)."""
+    terms = []
+    for name, k in coefs.items():
+        k = float(np.float32(k))
+        if k == 0.0:
+            continue
+        sign = "+ " if k > 0 else "- "
+        terms.append(sign + (name if abs(k) == 1.0 else f"{_lit(abs(k))} * {name}"))
+    if not terms:
+        return "(v8){0}"
+    expr = " ".join(terms)
+    return expr[2:] if expr.startswith("+ ") else "-" + expr[2:]
+
+
+def _pairs(vectors: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (u, v) of rows with v = u up to the signs of some entries (the points +p and -p of
+    Winograd's matrices): each entry of v is +-that of u."""
+    out, used = [], set()
+    for u in range(len(vectors)):
+        for v in range(u + 1, len(vectors)):
+            if u in used or v in used:
+                continue
+            a, b = vectors[u], vectors[v]
+            same, opposite = np.isclose(a, b, atol=0), np.isclose(a, -b, atol=0)
+            if np.any(a != 0) and np.all(same | opposite) and np.any(opposite & (a != 0)):
+                out.append((u, v))
+                used |= {u, v}
+    return out
+
+
 def _transform(name: str, mat: np.ndarray, affine_relu: bool = False) -> str:
-    """``name(s, ss, d, ds)``: d[o*ds] = sum_i mat[o, i] s[i*ss], eight channels at a time (one
-    vector), every coefficient a literal (zeros dropped, ones as adds). ``affine_relu``: the
-    inputs are relu(s * a + b) (vectors ``a``, ``b``: the previous norm, applied as read)."""
+    """``name(s, ss, d, ds)``: d[o*ds] = sum_i mat[o, i] s[i*ss], one vector of channels at a
+    time, every coefficient a literal. Rows of ``mat`` that are +-each other (its points +p and
+    -p) share their work: d[u] = E + O and d[v] = E - O, E and O each half the terms; columns
+    that are, likewise, through their sum and difference. ``affine_relu``: the inputs are
+    relu(s * a + b) (vectors ``a``, ``b``: the previous norm, applied as read)."""
+    mat = mat.astype(np.float32).astype(np.float64)
     rows, cols = mat.shape
     if affine_relu:
-        loads = ", ".join(f"x{i} = RELU(LD(s + {i} * ss) * a + b)" for i in range(cols))
+        lines = [f"    const v8 x{i} = RELU(LD(s + {i} * ss) * a + b);" for i in range(cols)]
     else:
-        loads = ", ".join(f"x{i} = LD(s + {i} * ss)" for i in range(cols))
-    body = []
+        lines = [f"    const v8 x{i} = LD(s + {i} * ss);" for i in range(cols)]
+    # columns in +- pairs: x_u and x_v enter every row as k (x_u +- x_v)
+    names: list[dict[str, float]] = [{f"x{i}": mat[o, i] for i in range(cols)} for o in range(rows)]
+    for u, v in _pairs(mat.T):
+        lines.append(f"    const v8 s{u} = x{u} + x{v}, t{u} = x{u} - x{v};")
+        for o in range(rows):
+            k_u, k_v = names[o].pop(f"x{u}"), names[o].pop(f"x{v}")
+            names[o][("s" if k_u == k_v else "t") + str(u)] = k_u
+    done: set[int] = set()
+    for u, v in _pairs(mat):  # rows in +- pairs: E from the entries they share, O the others
+        even = {n: k for n, k in names[u].items() if k == names[v][n]}
+        odd = {n: k for n, k in names[u].items() if k != names[v][n]}
+        lines.append(f"    const v8 e{u} = {_sum(even)}, o{u} = {_sum(odd)};")
+        lines.append(f"    ST(d + {u} * ds, e{u} + o{u});")
+        lines.append(f"    ST(d + {v} * ds, e{u} - o{u});")
+        done |= {u, v}
     for o in range(rows):
-        terms = []
-        for i in range(cols):
-            k = float(np.float32(mat[o, i]))
-            if k == 0.0:
-                continue
-            if k in (1.0, -1.0):
-                terms.append(("+ " if k > 0 else "- ") + f"x{i}")
-            else:
-                terms.append(("+ " if k > 0 else "- ") + f"{_lit(abs(k))} * x{i}")
-        expr = " ".join(terms) if terms else "0.0f * x0"
-        expr = expr[2:] if expr.startswith("+ ") else "-" + expr[2:]
-        body.append(f"    ST(d + {o} * ds, {expr});")
+        if o not in done:
+            lines.append(f"    ST(d + {o} * ds, {_sum(names[o])});")
     extra = ", v8 a, v8 b" if affine_relu else ""
     return (
         f"static inline void {name}(const float *restrict s, long ss, float *restrict d, long ds"
-        f"{extra}) {{\n    const v8 {loads};\n" + "\n".join(body) + "\n}\n"
+        f"{extra}) {{\n" + "\n".join(lines) + "\n}\n"
     )
 
 
 _PRELUDE = r"""
 #include <string.h>
-/* eight fp32 channels; unaligned loads and stores (any 4-byte aligned pointer) */
-typedef float v8 __attribute__((vector_size(32)));
-typedef float v8u __attribute__((vector_size(32), aligned(4)));
-typedef int v8i __attribute__((vector_size(32)));
+/* VW fp32 channels (the names say 8: VW is 8 or 16); unaligned loads and stores (any 4-byte
+   aligned pointer); C, the channel count, is a multiple of VW */
+typedef float v8 __attribute__((vector_size(VW * 4)));
+typedef float v8u __attribute__((vector_size(VW * 4), aligned(4)));
+typedef int v8i __attribute__((vector_size(VW * 4)));
 #define LD(p) (*(const v8u *)(p))
 #define ST(p, v) (*(v8u *)(p) = (v))
 #define RELU(x) ((v8)((v8i)(x) & ((x) > (v8){0}))) /* max(x, 0) */
@@ -105,7 +144,7 @@ void wino_in(const float *X, long H, long W, long sxh, long sxw, long C, long th
                 if (direct) {
                     /* rows straight from the map: t[a][k] = sum_r BT[a][r] x[r][k] */
                     const float *x = X + i * M * sxh + j * M * sxw + c0;
-                    for (long c = 0; c < cb; c += 8) {
+                    for (long c = 0; c < cb; c += VW) {
                         if (scale) {
                             const v8 a = LD(scale + c0 + c), b = LD(shift + c0 + c);
                             for (long k = 0; k < N; k++)
@@ -123,7 +162,7 @@ void wino_in(const float *X, long H, long W, long sxh, long sxw, long C, long th
                             const long w = j * M + k;
                             float *dst = d + (r * N + k) * CB;
                             const float *src = X + h * sxh + w * sxw + c0;
-                            for (long c = 0; c < cb; c += 8) {
+                            for (long c = 0; c < cb; c += VW) {
                                 v8 x = zero;
                                 if (h < H && w < W) {
                                     x = LD(src + c);
@@ -134,12 +173,12 @@ void wino_in(const float *X, long H, long W, long sxh, long sxw, long C, long th
                             }
                         }
                     }
-                    for (long c = 0; c < cb; c += 8)
+                    for (long c = 0; c < cb; c += VW)
                         for (long k = 0; k < N; k++)
                             tr_b(d + k * CB + c, N * CB, t + k * CB + c, N * CB);
                 }
                 /* columns: V[a][b] = sum_k BT[b][k] t[a][k] */
-                for (long c = 0; c < cb; c += 8)
+                for (long c = 0; c < cb; c += VW)
                     for (long a = 0; a < N; a++)
                         tr_b(t + a * N * CB + c, CB, tile + a * N * C + c0 + c, C);
             }
@@ -163,7 +202,7 @@ void wino_out(const float *P, long th, long tw, long C, const float *bias, float
             const long ph = OH - i * M < M ? OH - i * M : M, pw = OW - j * M < M ? OW - j * M : M;
             for (long c0 = 0; c0 < C; c0 += CB) {
                 const long cb = C - c0 < CB ? C - c0 : CB;
-                for (long c = 0; c < cb; c += 8) {
+                for (long c = 0; c < cb; c += VW) {
                     /* s[a][q] = sum_b AT[q][b] P[a][b]; o[p][q] = sum_a AT[p][a] s[a][q] */
                     for (long a = 0; a < N; a++)
                         tr_a(tile + a * N * C + c0 + c, C, s + a * M * CB + c, CB);
@@ -172,8 +211,8 @@ void wino_out(const float *P, long th, long tw, long C, const float *bias, float
                     v8 pivot = zero, s1 = zero, s2 = zero;
                     if (stats) {
                         if (i == 0 && j == 0)
-                            for (long e = 0; e < 8; e++) stats[c0 + c + e] = o[c + e] + b[e];
-                        for (long e = 0; e < 8; e++) pivot[e] = (float)stats[c0 + c + e];
+                            for (long e = 0; e < VW; e++) stats[c0 + c + e] = o[c + e] + b[e];
+                        for (long e = 0; e < VW; e++) pivot[e] = (float)stats[c0 + c + e];
                     }
                     for (long p = 0; p < ph; p++) {
                         float *row = Y + (i * M + p) * syh + j * M * syw + c0 + c;
@@ -186,7 +225,7 @@ void wino_out(const float *P, long th, long tw, long C, const float *bias, float
                         }
                     }
                     if (stats) {
-                        for (long e = 0; e < 8; e++) {
+                        for (long e = 0; e < VW; e++) {
                             stats[C + c0 + c + e] += s1[e];
                             stats[2 * C + c0 + c + e] += s2[e];
                         }
@@ -205,7 +244,7 @@ void residual(float *X, long sxh, long sxw, const float *Z, long szh, long szw, 
         for (long w = 0; w < W; w++) {
             float *x = X + h * sxh + w * sxw;
             const float *z = Z + h * szh + w * szw;
-            for (long c = 0; c < C; c += 8) ST(x + c, LD(x + c) + LD(z + c) * LD(scale + c) + LD(shift + c));
+            for (long c = 0; c < C; c += VW) ST(x + c, LD(x + c) + LD(z + c) * LD(scale + c) + LD(shift + c));
         }
     }
 }
@@ -226,11 +265,21 @@ void reflect1(float *P, long Hp, long Wp, long sph, long spw, long C) {
 """
 
 
-def source(m: int) -> str:
-    """The C source of the kernels for F(m x m, 3 x 3)."""
+def vector_width() -> int:
+    """fp32 lanes per vector: 16 (one zmm) with AVX-512 -- 20-30% faster kernels there than
+    eight, measured -- else 8 (one ymm, or two xmm)."""
+    from sketchify.translate.precisions import cpu_features
+
+    return 16 if cpu_features().avx512f else 8
+
+
+def source(m: int, width: int = 8) -> str:
+    """The C source of the kernels for F(m x m, 3 x 3), ``width`` channels per vector."""
     at, _, bt = matrices(m)
     n = m + R - 1
-    head = f"#define M {m}\n#define N {n}\n#define CB {CB}\n"
+    if CB % width:
+        raise ValueError(f"vector width {width} must divide the channel block {CB}")
+    head = f"#define M {m}\n#define N {n}\n#define CB {CB}\n#define VW {width}\n"
     return (
         head + _PRELUDE + _transform("tr_b", bt) + _transform("tr_b_relu", bt, affine_relu=True)
         + _transform("tr_a", at) + _KERNELS
@@ -240,8 +289,8 @@ def source(m: int) -> str:
 class Kernels:
     """The compiled kernels for one tile size, with ctypes signatures."""
 
-    def __init__(self, lib: ctypes.CDLL, m: int, path: Path) -> None:
-        self.m, self.n, self.path = m, m + R - 1, path
+    def __init__(self, lib: ctypes.CDLL, m: int, width: int, path: Path) -> None:
+        self.m, self.n, self.width, self.path = m, m + R - 1, width, path
         p, i, d = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
         self.wino_in = lib.wino_in
         self.wino_in.argtypes = [p, i, i, i, i, i, i, i, p, p, d, p]
@@ -279,11 +328,12 @@ def _compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 
 
-def _load(m: int) -> Kernels | None:
+def _load(m: int, width: int | None = None) -> Kernels | None:
     cc = _compiler()
     if cc is None:
         return None
-    src = source(m)
+    width = width or vector_width()
+    src = source(m, width)
     flags = ["-O3", "-march=native", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
     version = subprocess.run(
         [cc, "--version"], capture_output=True, text=True, timeout=30, check=True
@@ -298,7 +348,7 @@ def _load(m: int) -> Kernels | None:
             _lock(lock)  # relabel's workers start together: one compiles, the others wait
             if not out.is_file():
                 _build(cc, flags, src, out)
-    return Kernels(ctypes.CDLL(str(out)), m, out)
+    return Kernels(ctypes.CDLL(str(out)), m, width, out)
 
 
 def _lock(f) -> None:

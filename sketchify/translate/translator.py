@@ -224,9 +224,9 @@ def _compile(
     while i < len(modules):
         m = modules[i]
         nxt = modules[i + 1] if i + 1 < len(modules) else None
-        if native is not None and fusable(m):
+        if native is not None and fusable(m, native.width):
             run = 1
-            while i + run < len(modules) and fusable(modules[i + run]):
+            while i + run < len(modules) and fusable(modules[i + run], native.width):
                 run += 1
             steps.append(FusedResnetTrunk(list(modules[i : i + run]), native))
             i += run

@@ -56,9 +56,10 @@ def _norm(m: nn.Module) -> _Norm:
     return _Norm(_as64(getattr(m, "weight", None)), _as64(getattr(m, "bias", None)), float(m.eps))
 
 
-def fusable(block: nn.Module) -> bool:
-    """A reflection-padded residual block with per-sample norms and a multiple of 8 channels
-    (every pix2pix ResNet's but ``norm none``): pad, conv 3x3, norm, ReLU, pad, conv 3x3, norm."""
+def fusable(block: nn.Module, width: int = 8) -> bool:
+    """A reflection-padded residual block with per-sample norms and a multiple of ``width``
+    channels (the kernels' vector; every pix2pix ResNet's but ``norm none``): pad, conv 3x3,
+    norm, ReLU, pad, conv 3x3, norm."""
     if not isinstance(block, ResnetBlock):
         return False
     mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]  # off at inference
@@ -69,7 +70,7 @@ def fusable(block: nn.Module) -> bool:
     pads, convs = (mods[0], mods[4]), (mods[1], mods[5])
     return all(tuple(p.padding) == (1, 1, 1, 1) for p in pads) and all(
         c.kernel_size == (3, 3) and c.stride == (1, 1) and c.padding == (0, 0) and c.groups == 1
-        and c.dilation == (1, 1) and c.in_channels == c.out_channels and c.in_channels % 8 == 0
+        and c.dilation == (1, 1) and c.in_channels == c.out_channels and c.in_channels % width == 0
         for c in convs
     )  # fmt: skip
 
@@ -92,7 +93,7 @@ class FusedResnetTrunk:
     (B, C, H, W) channels-last, image by image."""
 
     def __init__(self, blocks: list[nn.Module], kernels: Kernels) -> None:
-        if not blocks or not all(fusable(b) for b in blocks):
+        if not blocks or not all(fusable(b, kernels.width) for b in blocks):
             raise ValueError("FusedResnetTrunk needs fusable ResnetBlocks")
         if kernels.m != DEFAULT_TILE:
             raise ValueError(f"kernels for F({kernels.m}) where the trunk uses F({DEFAULT_TILE})")

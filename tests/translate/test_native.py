@@ -15,33 +15,37 @@ from sketchify.translate.winograd import WinogradConv3x3
 
 K = native.kernels(8)
 needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler: the torch path runs")
+# both vector widths on any machine (16 lanes compile to two 8-lane ops without AVX-512)
+WIDTHS = {w: native._load(8, width=w) for w in (8, 16)} if K is not None else {}
 
 
 def _ptr(t) -> int:
     return t.data_ptr() if isinstance(t, torch.Tensor) else t.ctypes.data
 
 
-def _conv(x: torch.Tensor, conv: WinogradConv3x3, scale=None, shift=None) -> tuple:
+def _conv(x: torch.Tensor, conv: WinogradConv3x3, scale=None, shift=None, k=None) -> tuple:
     """One native conv of a (H, W, C) map: (output (H-2, W-2, C), the kernels' stats)."""
+    k = k or K
     h, w, c = x.shape
-    oh, ow, m = h - 2, w - 2, K.m
+    oh, ow, m = h - 2, w - 2, k.m
     th, tw = -(-oh // m), -(-ow // m)
-    v = torch.empty(th * tw, K.n * K.n, c)
-    prod = torch.empty(th * tw, K.n * K.n, conv.cout)
+    v = torch.empty(th * tw, k.n * k.n, c)
+    prod = torch.empty(th * tw, k.n * k.n, conv.cout)
     affine = (None, None, 0) if scale is None else (_ptr(scale), _ptr(shift), 1)
-    K.wino_in(_ptr(x), h, w, w * c, c, c, th, tw, *affine, _ptr(v))
+    k.wino_in(_ptr(x), h, w, w * c, c, c, th, tw, *affine, _ptr(v))
     torch.bmm(v.permute(1, 0, 2), conv.u, out=prod.permute(1, 0, 2))
     y = torch.full((oh, ow, conv.cout), float("nan"))
     stats = np.zeros((3, conv.cout))
     bias = None if conv.bias is None else _ptr(conv.bias)
-    K.wino_out(_ptr(prod), th, tw, conv.cout, bias, _ptr(y), oh, ow, ow * conv.cout,
+    k.wino_out(_ptr(prod), th, tw, conv.cout, bias, _ptr(y), oh, ow, ow * conv.cout,
                conv.cout, _ptr(stats))  # fmt: skip
     return y, stats
 
 
 @needs_compiler
-@pytest.mark.parametrize(("c", "h", "w"), [(16, 66, 66), (8, 13, 21), (24, 3, 3), (32, 18, 10)])
-def test_native_conv_equals_direct_conv(c, h, w):
+@pytest.mark.parametrize("width", [8, 16])
+@pytest.mark.parametrize(("c", "h", "w"), [(16, 66, 66), (16, 13, 21), (48, 3, 3), (32, 18, 10)])
+def test_native_conv_equals_direct_conv(c, h, w, width):
     """Tiles inside, tiles past the edge (zeros in, outputs cropped), one-tile maps."""
     gen = torch.Generator().manual_seed(c + h)
     x = torch.randn(h, w, c, generator=gen)
@@ -49,7 +53,7 @@ def test_native_conv_equals_direct_conv(c, h, w):
     bias = torch.randn(c, generator=gen)
     for b in (bias, None):
         conv = WinogradConv3x3(weight, b)
-        y, _ = _conv(x, conv)
+        y, _ = _conv(x, conv, k=WIDTHS[width])
         ref = F.conv2d(x.permute(2, 0, 1)[None].double(), weight.double(),
                        None if b is None else b.double())[0].permute(1, 2, 0)  # fmt: skip
         assert not y.isnan().any()  # every output written, none past the map
@@ -60,14 +64,15 @@ def test_native_conv_equals_direct_conv(c, h, w):
 
 
 @needs_compiler
-def test_native_conv_applies_the_norm_and_relu_as_it_reads():
+@pytest.mark.parametrize("width", [8, 16])
+def test_native_conv_applies_the_norm_and_relu_as_it_reads(width):
     gen = torch.Generator().manual_seed(5)
     c, h, w = 16, 20, 27
     x = torch.randn(h, w, c, generator=gen) * 3 + 1
     scale, shift = torch.rand(c, generator=gen) + 0.5, torch.randn(c, generator=gen)
     weight = torch.randn(c, c, 3, 3, generator=gen) / 12
     conv = WinogradConv3x3(weight, None)
-    y, _ = _conv(x, conv, scale, shift)
+    y, _ = _conv(x, conv, scale, shift, k=WIDTHS[width])
     ref = F.conv2d((x * scale + shift).relu().permute(2, 0, 1)[None].double(), weight.double())
     ref = ref[0].permute(1, 2, 0)
     assert (y.double() - ref).abs().max() <= 1e-3 * ref.abs().max()
@@ -76,7 +81,7 @@ def test_native_conv_applies_the_norm_and_relu_as_it_reads():
 @needs_compiler
 def test_native_stats_give_the_mean_and_biased_variance_even_for_large_means():
     gen = torch.Generator().manual_seed(6)
-    c, h, w = 8, 19, 22
+    c, h, w = 16, 19, 22
     x = torch.randn(h, w, c, generator=gen)
     weight = torch.randn(c, c, 3, 3, generator=gen) / 10
     bias = torch.zeros(c)
@@ -121,14 +126,15 @@ def _blocks(norm: str, dim: int = 16, n: int = 3, seed: int = 0) -> list[ResnetB
 
 
 @needs_compiler
+@pytest.mark.parametrize("width", [8, 16])
 @pytest.mark.parametrize("norm", ["batch", "instance"])
 @pytest.mark.parametrize(("h", "w"), [(16, 16), (11, 19)])
-def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w):
+def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w, width):
     """BatchNorm (PhotoSketch's per-image statistics, affine) and InstanceNorm (no affine, conv
     biases); maps that do and do not split into 8x8 tiles."""
     blocks = _blocks(norm)
     assert all(fusable(b) for b in blocks)
-    trunk = FusedResnetTrunk(blocks, K)
+    trunk = FusedResnetTrunk(blocks, WIDTHS[width])
     cpu = torch.device("cpu")
     steps = _compile(blocks, torch.float32, cpu, winograd=True)
     exact = _compile(blocks, torch.float32, cpu, winograd=False)
@@ -149,6 +155,7 @@ def test_blocks_the_trunk_cannot_take_are_left_to_the_steps():
     assert not fusable(_blocks("none", n=1)[0])  # no norms: conv biases and no statistics
     assert not fusable(_blocks("batch", dim=12, n=1)[0])  # not a multiple of 8 channels
     assert fusable(_blocks("batch", dim=8, n=1)[0])
+    assert not fusable(_blocks("batch", dim=8, n=1)[0], width=16)  # AVX-512's vectors: 16
 
 
 def _translator_ckpt():
