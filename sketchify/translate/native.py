@@ -249,6 +249,77 @@ void residual(float *X, long sxh, long sxw, const float *Z, long szh, long szw, 
     }
 }
 
+/* A per-sample norm's statistics over H x W pixels of C channels: stats as wino_out's
+   [K, S1, S2] (zeroed here), K the first pixel. */
+void norm_stats(const float *X, long H, long W, long sxh, long sxw, long C, double *stats) {
+    float pivot[C] __attribute__((aligned(64))), s1[C] __attribute__((aligned(64))),
+        s2[C] __attribute__((aligned(64)));
+    for (long c = 0; c < C; c++) {
+        pivot[c] = X[c];
+        stats[c] = X[c];
+        stats[C + c] = 0.0;
+        stats[2 * C + c] = 0.0;
+    }
+    for (long h = 0; h < H; h++) {
+        /* one sweep in memory order; a row's sums in fp32 (W terms), the rows' in fp64 */
+        memset(s1, 0, sizeof(float) * C);
+        memset(s2, 0, sizeof(float) * C);
+        for (long w = 0; w < W; w++) {
+            const float *x = X + h * sxh + w * sxw;
+            for (long c = 0; c < C; c += VW) {
+                const v8 e = LD(x + c) - LD(pivot + c);
+                ST(s1 + c, LD(s1 + c) + e);
+                ST(s2 + c, LD(s2 + c) + e * e);
+            }
+        }
+        for (long c = 0; c < C; c++) {
+            stats[C + c] += s1[c];
+            stats[2 * C + c] += s2[c];
+        }
+    }
+}
+
+/* X = X * scale + shift, then ReLU if relu, in place, over H x W pixels of C channels. */
+void norm_apply(float *X, long H, long W, long sxh, long sxw, long C, const float *scale,
+                const float *shift, int relu) {
+    for (long h = 0; h < H; h++) {
+        for (long w = 0; w < W; w++) {
+            float *x = X + h * sxh + w * sxw;
+            for (long c = 0; c < C; c += VW) {
+                const v8 y = LD(x + c) * LD(scale + c) + LD(shift + c);
+                ST(x + c, relu ? RELU(y) : y);
+            }
+        }
+    }
+}
+
+/* The shifted sums of a tap conv over a reflection-padded map: Z is (k*k*cout, H, W), each
+   tap's contribution at every pixel of the unpadded map (row (a*k + b)*cout + o); Y (cout, OH,
+   OW), OH = H + 2p - k + 1: y[o][i][j] = sum_ab Z[ab, o][refl(i + a - p)][refl(j + b - p)],
+   refl mirroring without repeating the edge (torch's "reflect"; p < H, W). */
+static inline long refl(long t, long n) { return t < 0 ? -t : (t >= n ? 2 * (n - 1) - t : t); }
+
+void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y) {
+    const long OH = H + 2 * p - k + 1, OW = W + 2 * p - k + 1;
+    for (long o = 0; o < cout; o++) {
+        for (long i = 0; i < OH; i++) {
+            float *restrict y = Y + (o * OH + i) * OW;
+            for (long j = 0; j < OW; j++) y[j] = 0.0f;
+            for (long a = 0; a < k; a++) {
+                const long r = refl(i + a - p, H);
+                for (long b = 0; b < k; b++) {
+                    const float *restrict z = Z + (((a * k + b) * cout + o) * H + r) * W;
+                    const long off = b - p; /* column j reads z[j + off], mirrored at the ends */
+                    const long lo = off < 0 ? -off : 0, hi = W - off < OW ? W - off : OW;
+                    for (long j = 0; j < lo && j < OW; j++) y[j] += z[refl(j + off, W)];
+                    for (long j = lo; j < hi; j++) y[j] += z[j + off];
+                    for (long j = hi > lo ? hi : lo; j < OW; j++) y[j] += z[refl(j + off, W)];
+                }
+            }
+        }
+    }
+}
+
 /* Reflection padding by one pixel, in place: P is (H+2) x (W+2) pixels whose interior is set. */
 void reflect1(float *P, long Hp, long Wp, long sph, long spw, long C) {
     const size_t bytes = sizeof(float) * C;
@@ -300,7 +371,14 @@ class Kernels:
         self.residual.argtypes = [p, i, i, p, i, i, i, i, i, p, p]
         self.reflect1 = lib.reflect1
         self.reflect1.argtypes = [p, i, i, i, i, i]
-        for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1):
+        self.norm_stats = lib.norm_stats
+        self.norm_stats.argtypes = [p, i, i, i, i, i, p]
+        self.norm_apply = lib.norm_apply
+        self.norm_apply.argtypes = [p, i, i, i, i, i, p, p, d]
+        self.tap_sum = lib.tap_sum
+        self.tap_sum.argtypes = [p, i, i, i, i, i, p]
+        for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1, self.norm_stats,
+                   self.norm_apply, self.tap_sum):  # fmt: skip
             fn.restype = None
 
 

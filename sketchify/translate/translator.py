@@ -47,7 +47,7 @@ from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSki
 from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import resize_bicubic
-from sketchify.translate.trunk import FusedResnetTrunk, fusable
+from sketchify.translate.trunk import FusedResnetTrunk, NativeNorm, fusable
 from sketchify.translate.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
 
 Step = Callable[[torch.Tensor], torch.Tensor]
@@ -168,7 +168,7 @@ def _winograd_ok(m: nn.Module) -> bool:
     )
 
 
-def _tapconv_ok(m: nn.Module) -> bool:
+def _tapconv_ok(m: nn.Module | None) -> bool:
     """A stride-1 unpadded conv with at most 4 outputs (pix2pix's last 7x7 conv, ngf -> 1)."""
     return (
         type(m) is nn.Conv2d
@@ -231,6 +231,12 @@ def _compile(
             steps.append(FusedResnetTrunk(list(modules[i : i + run]), native))
             i += run
             continue
+        if native is not None and isinstance(m, nn.ReflectionPad2d) and _tapconv_ok(nxt):
+            p = int(m.padding[0])  # folded into the tap conv's shifted adds
+            if tuple(m.padding) == (p, p, p, p) and nxt.kernel_size[0] - 1 >= p:
+                steps.append(TapConv(nxt.weight.to(device, dtype), nxt.bias, p, native))
+                i += 2
+                continue
         if isinstance(m, nn.ReflectionPad2d):
             steps.append(_pad(int(m.padding[0])))
         elif winograd and _winograd_ok(m):
@@ -244,7 +250,11 @@ def _compile(
             steps.append(_Conv(m, dtype, device, channels_last=_channels_last(dtype, winograd)))
         elif isinstance(m, nn.BatchNorm2d | nn.InstanceNorm2d):
             fuse = isinstance(nxt, nn.ReLU)
-            steps.append(_SampleNorm(m, fuse, device))
+            norm = _SampleNorm(m, fuse, device)
+            after_conv = i > 0 and isinstance(modules[i - 1], nn.Conv2d | nn.ConvTranspose2d)
+            if native is not None and after_conv:  # in place: the conv's output is its alone
+                norm = NativeNorm(m, fuse, native, fallback=norm)
+            steps.append(norm)
             i += fuse
         elif isinstance(m, nn.Identity | nn.Dropout):
             pass  # norm "none"; dropout is off at inference (PhotoSketch's is Dropout(0))

@@ -147,3 +147,26 @@ class FusedResnetTrunk:
 
 def _bias(conv: WinogradConv3x3) -> int | None:
     return None if conv.bias is None else _ptr(conv.bias)
+
+
+class NativeNorm:
+    """A per-sample norm (and the ReLU after it) on the native kernels, in place: one pass for
+    the statistics, one for the affine (torch's channels-last group_norm took 2-2.5x as long).
+    In place is safe where ``_compile`` puts it: right after a conv, whose output nothing else
+    holds. Maps that are not channels-last fp32 go to ``fallback``."""
+
+    def __init__(self, m: nn.Module, relu: bool, kernels: Kernels, fallback) -> None:
+        self.norm, self.relu, self.k, self.fallback = _norm(m), relu, kernels, fallback
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W)
+        b, c, h, w = x.shape
+        if (x.dtype != torch.float32 or x.device.type != "cpu" or c % self.k.width
+                or not x.is_contiguous(memory_format=torch.channels_last)):  # fmt: skip
+            return self.fallback(x)
+        stats = np.empty((3, c))
+        for i in range(b):
+            at = _ptr(x) + 4 * i * x.stride(0)
+            self.k.norm_stats(at, h, w, w * c, c, c, _ptr(stats))
+            scale, shift = self.norm.affine(stats, h * w)
+            self.k.norm_apply(at, h, w, w * c, c, c, _ptr(scale), _ptr(shift), int(self.relu))
+        return x

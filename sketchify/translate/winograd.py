@@ -169,14 +169,23 @@ class TapConv:
     oneDNN runs it several times slower than its FLOPs warrant (one output channel leaves its
     vector lanes idle); instead one (k*k*Cout, Cin) GEMM gives every tap's contribution at every
     pixel, and k*k shifted adds place them. Same products, summed in another order.
+
+    ``pad`` and ``kernels``: the reflection padding before it (``pad`` pixels) is folded in, the
+    shifted adds reading mirrored rows and columns in one native pass (``native.tap_sum``)
+    instead of k*k torch passes over a padded map.
     """
 
-    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None) -> None:
+    def __init__(
+        self, weight: torch.Tensor, bias: torch.Tensor | None, pad: int = 0, kernels=None
+    ) -> None:
         cout, cin, self.k, _ = weight.shape
         # (k, k, Cout, Cin) -> (k*k*Cout, Cin): row (a, b, o) is tap (a, b) of output o
         self.w = weight.detach().permute(2, 3, 0, 1).reshape(-1, cin).contiguous()
         self.cout = cout
         self.bias = None if bias is None else bias.detach().to(weight).view(-1, 1, 1)
+        self.pad, self.kernels = pad, kernels
+        if pad and kernels is None:
+            raise ValueError("TapConv folds a reflection padding only with native kernels")
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = [self._one(x[i]) for i in range(x.shape[0])]
@@ -184,13 +193,25 @@ class TapConv:
 
     def _one(self, x: torch.Tensor) -> torch.Tensor:  # (Cin, H, W) -> (1, Cout, H-k+1, W-k+1)
         k, (cin, h, w) = self.k, x.shape
-        oh, ow = h - k + 1, w - k + 1
-        z = (self.w @ x.reshape(cin, h * w)).view(k, k, self.cout, h, w)
-        y = z[0, 0, :, :oh, :ow].clone()
-        for a in range(k):
-            for b in range(k):
-                if a or b:
-                    y += z[a, b, :, a : a + oh, b : b + ow]
+        if self.pad:
+            p = self.pad
+            if not (p < h and p < w):
+                raise ValueError(f"reflection padding {p} needs a map larger than {h}x{w}")
+            # the GEMM reads a channels-last map as the transpose of its (H*W, Cin) rows (no
+            # copy); the kernel sums the taps in one pass, mirrored at the edges
+            pixels = x.permute(1, 2, 0).reshape(h * w, cin)
+            z = self.w @ pixels.t()  # (k*k*Cout, H*W)
+            oh, ow = h + 2 * p - k + 1, w + 2 * p - k + 1
+            y = z.new_empty(self.cout, oh, ow)
+            self.kernels.tap_sum(z.data_ptr(), k, self.cout, h, w, p, y.data_ptr())
+        else:
+            z = (self.w @ x.reshape(cin, h * w)).view(k, k, self.cout, h, w)
+            oh, ow = h - k + 1, w - k + 1
+            y = z[0, 0, :, :oh, :ow].clone()
+            for a in range(k):
+                for b in range(k):
+                    if a or b:
+                        y += z[a, b, :, a : a + oh, b : b + ow]
         if self.bias is not None:
             y += self.bias
         return y.unsqueeze(0)

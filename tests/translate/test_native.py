@@ -221,3 +221,51 @@ def test_kernels_are_built_once_into_the_cache(monkeypatch, tmp_path):
     again = native._load(8)  # the cached build, not a second compile
     assert again.path == built.path and again.path.stat().st_mtime_ns == stamp
     assert built.path.parent.stat().st_mode & 0o022 == 0  # no one else may plant a library
+
+
+@needs_compiler
+@pytest.mark.parametrize("width", [8, 16])
+@pytest.mark.parametrize(("kind", "relu"), [("batch", True), ("instance", False)])
+def test_native_norm_equals_group_norm(kind, relu, width):
+    from sketchify.translate.translator import _SampleNorm
+    from sketchify.translate.trunk import NativeNorm
+
+    gen = torch.Generator().manual_seed(8)
+    c = 32
+    m = torch.nn.BatchNorm2d(c) if kind == "batch" else torch.nn.InstanceNorm2d(c)
+    if kind == "batch":
+        m.weight.data.uniform_(0.5, 1.5, generator=gen)
+        m.bias.data.uniform_(-0.3, 0.3, generator=gen)
+    x = torch.randn(2, c, 13, 17, generator=gen) * 2 + 50  # a large mean: shifted sums hold
+    x = x.contiguous(memory_format=torch.channels_last)
+    ref = _SampleNorm(m, relu, torch.device("cpu"))
+    norm = NativeNorm(m, relu, WIDTHS[width], fallback=ref)
+    x64 = x.double()
+    exact = (x64 - x64.mean((2, 3), keepdim=True)) / (
+        x64.var((2, 3), correction=0, keepdim=True) + m.eps
+    ).sqrt()
+    if kind == "batch":
+        exact = exact * m.weight.double().view(1, c, 1, 1) + m.bias.double().view(1, c, 1, 1)
+    exact = exact.relu() if relu else exact
+    got = norm(x.clone())
+    assert got.is_contiguous(memory_format=torch.channels_last)
+    # within fp32 rounding of exact (torch's group_norm, for this mean of 50: ~1e-3)
+    assert (got.double() - exact).abs().max() <= 2e-5
+    nchw = x.contiguous()  # not channels-last: the fallback, group_norm's values
+    assert torch.equal(norm(nchw.clone()), ref(nchw.clone()))
+
+
+@needs_compiler
+@pytest.mark.parametrize(("cout", "k", "pad"), [(1, 7, 3), (3, 3, 1), (2, 5, 4)])
+def test_tap_conv_folds_the_reflection_padding(cout, k, pad):
+    from sketchify.translate.winograd import TapConv
+
+    gen = torch.Generator().manual_seed(k)
+    x = torch.randn(2, 16, 11, 14, generator=gen).contiguous(memory_format=torch.channels_last)
+    weight = torch.randn(cout, 16, k, k, generator=gen)
+    bias = torch.randn(cout, generator=gen)
+    padded = F.pad(x.double(), (pad,) * 4, mode="reflect")
+    ref = F.conv2d(padded, weight.double(), bias.double())
+    got = TapConv(weight, bias, pad, K)(x)
+    assert got.shape == ref.shape
+    assert (got.double() - ref).abs().max().item() <= 1e-5 * ref.abs().max().item()
