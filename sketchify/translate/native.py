@@ -383,7 +383,14 @@ class Kernels:
 
 
 def enabled() -> bool:
-    return os.environ.get(ENV_SWITCH, "1").strip().lower() not in ("0", "false", "no", "off")
+    return _switch() not in ("0", "false", "no", "off")
+
+
+def _switch() -> str:
+    """``SKETCHIFY_NATIVE``: unset or 1 (build for this CPU), 0 (the torch path), or ``avx2``:
+    an AVX2 + FMA build with 8-lane vectors, what AVX2-only CPUs run (for measuring them on
+    an AVX-512 one, beside ``ATEN_CPU_CAPABILITY=avx2`` and ``MKL_ENABLE_INSTRUCTIONS=AVX2``)."""
+    return os.environ.get(ENV_SWITCH, "1").strip().lower()
 
 
 def cache_dir() -> Path:
@@ -410,9 +417,10 @@ def _load(m: int, width: int | None = None) -> Kernels | None:
     cc = _compiler()
     if cc is None:
         return None
-    width = width or vector_width()
+    arch = ["-march=haswell"] if _switch() == "avx2" else ["-march=native"]
+    width = width or (8 if _switch() == "avx2" else vector_width())
     src = source(m, width)
-    flags = ["-O3", "-march=native", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
+    flags = ["-O3", *arch, "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
     version = subprocess.run(
         [cc, "--version"], capture_output=True, text=True, timeout=30, check=True
     ).stdout
