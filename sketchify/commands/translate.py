@@ -214,32 +214,26 @@ def _translate(args: argparse.Namespace) -> int:
     from concurrent.futures import ThreadPoolExecutor
 
     from sketchify.progress import bar as progress_bar
-    from sketchify.translate.translator import Translator
 
     files, failed = _expand(args.images)
-    translator = Translator.load(
-        args.translator,
-        precision=args.precision,
-        device=args.device,
-        batch_size=args.batch_size,
-        num_threads=args.threads,
-        resize=args.resize,
-    )
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    made_by = _made_by(translator)
-    for item, reason in failed:
-        _report(item, reason)
-    items = _items(files)
-    done = _already_done(out_dir, items, made_by) if args.resume else set()
-    todo = [item for item in items if item[1] is not None or item[0] not in done]
-    batches = [todo[k : k + args.batch_size] for k in range(0, len(todo), args.batch_size)]
-    written = 0
-    bar = progress_bar(len(files), "translate", "img")
-    bar.update(len(done))
     # decoding the next batch and encoding the last one overlap the network's forward (cv2
-    # releases the GIL), so no core idles while the main thread reads or writes files
+    # releases the GIL), so no core idles while the main thread reads or writes files; the
+    # image libraries' import (~0.2 s) overlaps loading T
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
+        io.submit(_import_image_io)
+        translator = _load(args)
+        out_dir = Path(args.out)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        made_by = _made_by(translator)
+        for item, reason in failed:
+            _report(item, reason)
+        items = _items(files)
+        done = _already_done(out_dir, items, made_by) if args.resume else set()
+        todo = [item for item in items if item[1] is not None or item[0] not in done]
+        batches = [todo[k : k + args.batch_size] for k in range(0, len(todo), args.batch_size)]
+        written = 0
+        bar = progress_bar(len(files), "translate", "img")
+        bar.update(len(done))
         pending = io.submit(_read_batch, batches[0]) if batches else None
         writing = None
         for k in range(len(batches)):
@@ -264,6 +258,25 @@ def _translate(args: argparse.Namespace) -> int:
         f"{translator.sha256[:12]})" + (f"; {len(failed)} inputs failed" if failed else "")
     )
     return 3 if failed else 0
+
+
+def _load(args: argparse.Namespace):
+    from sketchify.translate.translator import Translator
+
+    return Translator.load(
+        args.translator,
+        precision=args.precision,
+        device=args.device,
+        batch_size=args.batch_size,
+        num_threads=args.threads,
+        resize=args.resize,
+    )
+
+
+def _import_image_io() -> None:
+    import cv2  # noqa: F401
+
+    import sketchify.episodes.images  # noqa: F401
 
 
 def _write_failures(out_dir: Path, failed: list[tuple[str, str]]) -> None:

@@ -34,10 +34,34 @@ Decisions worth knowing (details in the modules named):
   topic cannot be chosen (none, or several) has ``warnings`` and no episodes.
 """
 
-from sketchify.episodes.errors import EpisodeError, ImageDecodeError, RecordingError
-from sketchify.episodes.formats import FORMATS, detect_format, find_recordings
-from sketchify.episodes.model import Episode, Frame, safe_id
-from sketchify.episodes.reader import inspect_recording, open_episodes, read_recording
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sketchify.episodes.errors import EpisodeError, ImageDecodeError, RecordingError
+    from sketchify.episodes.formats import FORMATS, detect_format, find_recordings
+    from sketchify.episodes.model import Episode, Frame, safe_id
+    from sketchify.episodes.reader import inspect_recording, open_episodes, read_recording
+
+# name -> the module that defines it, imported on first use (PEP 562): ``translate`` and
+# ``annotate`` need only ``episodes.images``, and the readers (rosbags, mcap, pyarrow, PyAV)
+# would add ~60 ms to their start-up
+_EXPORTS = {
+    "EpisodeError": "errors",
+    "ImageDecodeError": "errors",
+    "RecordingError": "errors",
+    "FORMATS": "formats",
+    "detect_format": "formats",
+    "find_recordings": "formats",
+    "Episode": "model",
+    "Frame": "model",
+    "safe_id": "model",
+    "inspect_recording": "reader",
+    "open_episodes": "reader",
+    "read_recording": "reader",
+}
 
 __all__ = [
     "FORMATS",
@@ -53,3 +77,12 @@ __all__ = [
     "read_recording",
     "safe_id",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
