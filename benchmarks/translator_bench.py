@@ -233,6 +233,13 @@ def main() -> None:
         f"AMX/AVX512-BF16: {fast_bf16}; load average {os.getloadavg()[0]:.1f}"
     )
     print('"naive" = the PhotoSketch loop built from our own generator and resampler')
+    from sketchify.translate import native
+
+    k = native.kernels(8)
+    print(
+        f"fast trunk: {'native, ' + str(k.width) + '-lane vectors (' + k.path.name + ')' if k else 'torch'}"
+        f" (SKETCHIFY_NATIVE={os.environ.get(native.ENV_SWITCH, 'unset')})"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         ckpt_path = make_checkpoint(args, work)

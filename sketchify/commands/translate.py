@@ -253,9 +253,12 @@ def _translate(args: argparse.Namespace) -> int:
     bar.close()
     _write_failures(out_dir, failed)
     kept = f", {len(done)} already there" if done else ""
+    ran = translator.precision
+    if ran == "fast":
+        ran += f", {translator.kernels} trunk"
     print(
-        f"{out_dir}: {written} sketches{kept} ({translator.precision}, translator "
-        f"{translator.sha256[:12]})" + (f"; {len(failed)} inputs failed" if failed else "")
+        f"{out_dir}: {written} sketches{kept} ({ran}, translator {translator.sha256[:12]})"
+        + (f"; {len(failed)} inputs failed" if failed else "")
     )
     return 3 if failed else 0
 

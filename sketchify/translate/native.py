@@ -1,4 +1,5 @@
-"""Native kernels for the ``fast`` path's residual trunk: Winograd transforms fused with the norms.
+"""Native kernels for the ``fast`` path: the residual trunk's Winograd transforms fused with its
+norms, padding and residual adds; per-sample norms; a tap conv's shifted adds.
 
 In plain torch each step of a residual block is its own pass over a 4 MB map (reflection pad,
 gather of overlapping tiles, two 1-D transform passes, the GEMMs, two more passes and a scatter,
@@ -414,6 +415,28 @@ def _compiler() -> str | None:
 
 
 def _load(m: int, width: int | None = None) -> Kernels | None:
+    plan = _plan(m, width)
+    if plan is None:
+        return None
+    cc, flags, src, width, out = plan
+    for attempt in range(2):
+        if not out.is_file():
+            out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            with open(out.parent / ".lock", "w") as lock:
+                _lock(lock)  # relabel's workers start together: one compiles, the others wait
+                if not out.is_file():
+                    _build(cc, flags, src, out)
+        try:
+            return Kernels(ctypes.CDLL(str(out)), m, width, out)
+        except OSError:
+            if attempt:
+                raise
+            out.unlink(missing_ok=True)  # a damaged build in the cache: make it again
+    return None
+
+
+def _plan(m: int, width: int | None = None):
+    """(compiler, flags, source, vector width, cached library path), or None without a compiler."""
     cc = _compiler()
     if cc is None:
         return None
@@ -427,14 +450,7 @@ def _load(m: int, width: int | None = None) -> Kernels | None:
     key = hashlib.sha256(
         "\0".join([src, cc, version, " ".join(flags), _cpu_flags()]).encode()
     ).hexdigest()[:24]
-    out = cache_dir() / f"winograd_f{m}_{key}.so"
-    if not out.is_file():
-        out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-        with open(out.parent / ".lock", "w") as lock:
-            _lock(lock)  # relabel's workers start together: one compiles, the others wait
-            if not out.is_file():
-                _build(cc, flags, src, out)
-    return Kernels(ctypes.CDLL(str(out)), m, width, out)
+    return cc, flags, src, width, cache_dir() / f"winograd_f{m}_{key}.so"
 
 
 def _lock(f) -> None:

@@ -76,3 +76,16 @@ def test_message_helpers():
     assert values.tolist() == [1, 2, 3, 0.5] and names == ("joints.0", "joints.1", "joints.2", "grip.x")
     with pytest.raises(KeyError):
         get_path(msg, "cmd.nope")
+
+
+def test_image_helpers_import_without_the_readers():
+    """translate and annotate use episodes.images alone; the readers load on first use."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sketchify.episodes.images, sketchify.episodes as e\n"
+        "assert 'sketchify.episodes.reader' not in sys.modules\n"
+        "assert callable(e.open_episodes) and 'sketchify.episodes.reader' in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -269,3 +269,23 @@ def test_tap_conv_folds_the_reflection_padding(cout, k, pad):
     got = TapConv(weight, bias, pad, K)(x)
     assert got.shape == ref.shape
     assert (got.double() - ref).abs().max().item() <= 1e-5 * ref.abs().max().item()
+
+
+@needs_compiler
+def test_the_avx2_switch_builds_eight_lane_kernels_for_haswell(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv(native.ENV_SWITCH, "avx2")
+    k = native._load(8)
+    assert k is not None and k.width == 8
+    y, _ = _conv(torch.randn(10, 10, 16), WinogradConv3x3(torch.randn(16, 16, 3, 3) / 12, None), k=k)
+    assert y.shape == (8, 8, 16) and not y.isnan().any()
+
+
+@needs_compiler
+def test_a_damaged_cached_build_is_made_again(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    path = native._plan(8)[-1]  # where the build goes (never loaded in this process)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not a shared library")  # e.g. a disk that filled up mid-write
+    built = native._load(8)
+    assert built is not None and built.path == path and path.stat().st_size > 1000
