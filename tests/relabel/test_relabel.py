@@ -241,6 +241,9 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
 
 @pytest.mark.slow
 def test_kill_9_then_resume_is_byte_identical(six_recordings, tmp_path, tiny_translator):
+    # one long recording keeps a worker busy for a second or more, so the kill lands inside the
+    # run even when the test's own polling is starved (six short ones could all finish first)
+    write_recording(six_recordings, "a-long", "ros2", seed=9, n=3000)
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     assert _run([six_recordings], clean, tiny_translator, episodes_per_shard=1) == 0
     args = ["relabel", str(six_recordings), str(killed), "--translator", str(tiny_translator),
@@ -260,7 +263,7 @@ def test_kill_9_then_resume_is_byte_identical(six_recordings, tmp_path, tiny_tra
     proc.wait()
     time.sleep(0.5)  # workers die with their parent (PR_SET_PDEATHSIG)
     listed = [e["name"] for e in read_manifest(killed)["shards"]]
-    assert 1 <= len(listed) < 6, "kill landed outside the run; the test proved nothing"
+    assert 1 <= len(listed) < 7, "kill landed outside the run; the test proved nothing"
     # Resumed with one worker: the bytes depend on neither the kill nor the worker count.
     result = _cli(*[a if a != "2" else "1" for a in args], "--resume")
     assert result.returncode == 0, result.stderr
