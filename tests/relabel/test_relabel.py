@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -240,10 +241,12 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
 
 
 @pytest.mark.slow
-def test_kill_9_then_resume_is_byte_identical(six_recordings, tmp_path, tiny_translator):
+def test_kill_9_then_resume_is_byte_identical(
+    six_recordings, tmp_path, tiny_translator, long_ros2_bag
+):
     # one long recording keeps a worker busy for a second or more, so the kill lands inside the
     # run even when the test's own polling is starved (six short ones could all finish first)
-    write_recording(six_recordings, "a-long", "ros2", seed=9, n=3000)
+    shutil.copytree(long_ros2_bag, six_recordings / "a-long")
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     assert _run([six_recordings], clean, tiny_translator, episodes_per_shard=1) == 0
     args = ["relabel", str(six_recordings), str(killed), "--translator", str(tiny_translator),
@@ -406,12 +409,14 @@ def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, lis
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
+def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
+    tmp_path, tiny_translator, long_ros2_bag
+):
     inp = tmp_path / "IN"
     inp.mkdir()
     # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it and
-    # streams its 3000 frames into shard-000000's part file for a second or more.
-    write_recording(inp, "a-long", "ros2", seed=1, n=3000)
+    # streams its 20000 frames into shard-000000's part file for a second or more.
+    shutil.copytree(long_ros2_bag, inp / "a-long")
     episodes = 7
     for i in range(episodes - 1):
         write_recording(inp, f"ep{i:02d}", "mcap", seed=i, n=4)
@@ -435,13 +440,15 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
+def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(
+    tmp_path, tiny_translator, long_ros2_bag
+):
     """An idle pool worker waits for its next part holding the task queue's lock; killed there,
     it must not take the lock to its grave (multiprocessing.Pool's terminate() then hung)."""
     inp = tmp_path / "IN"
     inp.mkdir()
     # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it.
-    write_recording(inp, "a-long", "ros2", seed=1, n=3000)  # keeps one worker busy
+    shutil.copytree(long_ros2_bag, inp / "a-long")  # keeps one worker busy
     write_recording(inp, "b-short", "mcap", seed=0, n=4)
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
