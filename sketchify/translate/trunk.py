@@ -9,8 +9,9 @@ its tiles (reflection padding commutes with both); conv 2's normalized outputs a
 block's input buffer, which is re-padded in place for the next block. The GEMMs are torch's bmm.
 
 Same arithmetic as the step-by-step ``fast`` path (Winograd F(8x8, 3x3), fp32, per-sample norms
-with the biased variance), summed in another order: outputs agree with it to ~1e-5 of a map's
-scale and with the exact ``fp32`` path as closely as it does.
+with the biased variance), summed in another order: after nine blocks of 256 channels the two
+agree to ~5e-4 of a map's largest value, each as far from the exact ``fp32`` path as the other
+(measured; the tests bound both).
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def _bias(conv: WinogradConv3x3) -> int | None:
 
 class NativeNorm:
     """A per-sample norm (and the ReLU after it) on the native kernels, in place: one pass for
-    the statistics, one for the affine (torch's channels-last group_norm took 2-2.5x as long).
+    the statistics, one for the affine (torch's channels-last group_norm took 1.7-1.8x as long).
     In place is safe where ``_compile`` puts it: right after a conv, whose output nothing else
     holds. Maps that are not channels-last fp32 go to ``fallback``."""
 
