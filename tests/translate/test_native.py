@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from small_translator import checkpoint, photos
 from torch.nn import functional as F
 
 from sketchify.translate import native
-from sketchify.translate.generators import GeneratorConfig, ResnetBlock, build_generator
+from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.translator import Translator, _compile, _run
 from sketchify.translate.trunk import FusedResnetTrunk, fusable
 from sketchify.translate.winograd import WinogradConv3x3
@@ -158,25 +159,9 @@ def test_blocks_the_trunk_cannot_take_are_left_to_the_steps():
     assert not fusable(_blocks("batch", dim=8, n=1)[0], width=16)  # AVX-512's vectors: 16
 
 
-def _translator_ckpt():
-    from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
-
-    cfg = GeneratorConfig("resnet_9blocks", 4, "batch", 3, 1)
-    torch.manual_seed(0)
-    net = build_generator(cfg)
-    for m in net.modules():
-        if isinstance(m, torch.nn.Conv2d | torch.nn.ConvTranspose2d):
-            m.reset_parameters()
-            m.weight.data *= 2
-    state = {k: v.clone() for k, v in net.state_dict().items()}
-    return TranslatorCheckpoint("mem.safetensors", "0" * 64, cfg, PreprocessConfig(36), {}, state)
-
-
 @needs_compiler
 def test_translator_fast_runs_the_native_trunk_and_says_so(monkeypatch):
-    ckpt = _translator_ckpt()
-    rng = np.random.default_rng(0)
-    imgs = [rng.integers(0, 255, (40, 52, 3), dtype=np.uint8) for _ in range(3)]
+    ckpt, imgs = checkpoint(), photos()
     fast = Translator(ckpt, precision="fast", num_threads=1)
     assert fast.kernels == "native"
     assert sum(isinstance(s, FusedResnetTrunk) for s in fast._steps) == 1

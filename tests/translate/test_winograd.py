@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 import torch
 from cpu_fixtures import CPUS, fake_cpu
+from small_translator import checkpoint, photos
 from torch.nn import functional as F
 
 from sketchify.translate import native
-from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
-from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
 from sketchify.translate.winograd import TapConv, WinogradConv3x3, matrices
 
@@ -76,35 +75,8 @@ def test_tap_conv_equals_direct_conv(cout, k):
     assert (got.double() - ref).abs().max().item() <= 1e-5 * ref.abs().max().item()
 
 
-def _checkpoint():
-    """A small resnet_9blocks with varied weights (as test_translator.make_checkpoint)."""
-    cfg = GeneratorConfig("resnet_9blocks", 4, "batch", 3, 1)
-    torch.manual_seed(0)
-    net = build_generator(cfg)
-    for m in net.modules():
-        if isinstance(m, torch.nn.Conv2d | torch.nn.ConvTranspose2d):
-            m.reset_parameters()
-            m.weight.data *= 2
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.weight.data.uniform_(0.5, 1.5)
-            m.bias.data.uniform_(-0.3, 0.3)
-    state = {k: v.clone() for k, v in net.state_dict().items()}
-    return TranslatorCheckpoint("mem.safetensors", "0" * 64, cfg, PreprocessConfig(36), {}, state)
-
-
-def _photos(n: int = 4) -> list[np.ndarray]:
-    rng = np.random.default_rng(1)
-    out = []
-    for i, (h, w) in enumerate([(40, 56), (33, 31), (61, 47), (48, 40)][:n]):
-        yy, xx = np.mgrid[0:h, 0:w]
-        base = np.stack([np.sin(xx / (3 + c + i)) * np.cos(yy / (4 + i)) for c in range(3)], -1)
-        noisy = 127 + 100 * base + rng.normal(0, 12, base.shape)
-        out.append(np.clip(noisy, 0, 255).astype(np.uint8))
-    return out
-
-
 def test_fast_precision_is_within_float_noise_of_fp32():
-    ckpt, imgs = _checkpoint(), _photos()
+    ckpt, imgs = checkpoint(), photos()
     fast = Translator(ckpt, precision="fast", num_threads=1, batch_size=3)
     assert fast.precision == "fast" and fast.config["inference"]["precision"] == "fast"
     kinds = {type(step).__name__ for step in fast._steps}
@@ -136,7 +108,7 @@ def test_fast_path_runs_winograd_in_the_residual_blocks(monkeypatch):
 
     monkeypatch.setattr(WinogradConv3x3, "_one", counting)
     try:
-        Translator(_checkpoint(), precision="fast", num_threads=1).translate(_photos()[:1])
+        Translator(checkpoint(), precision="fast", num_threads=1).translate(photos()[:1])
     finally:
         native.kernels.cache_clear()
     assert len(calls) == 18  # 9 blocks x 2 convs, at 36/4 = 9 plus the reflection padding
@@ -145,12 +117,12 @@ def test_fast_path_runs_winograd_in_the_residual_blocks(monkeypatch):
 
 def test_auto_is_fast_on_cpus_without_native_bf16(monkeypatch, tmp_path):
     fake_cpu(monkeypatch, tmp_path, CPUS["xeon-avx512"])
-    assert Translator(_checkpoint(), precision="auto", num_threads=1).precision == "fast"
+    assert Translator(checkpoint(), precision="auto", num_threads=1).precision == "fast"
 
 
 @pytest.mark.parametrize("precision", ["fast", "fp32"])
 def test_images_on_parallel_workers_get_what_they_get_alone(precision):
-    ckpt, imgs = _checkpoint(), _photos()
+    ckpt, imgs = checkpoint(), photos()
     try:
         two = Translator(ckpt, precision=precision, num_threads=2, batch_size=4)
         together = two.translate(imgs)
