@@ -277,9 +277,7 @@ def _load(args: argparse.Namespace):
 
 
 def _import_image_io() -> None:
-    import cv2  # noqa: F401
-
-    import sketchify.episodes.images  # noqa: F401
+    import sketchify.episodes.images  # noqa: F401  (and cv2 with it)
 
 
 def _write_failures(out_dir: Path, failed: list[tuple[str, str]]) -> None:

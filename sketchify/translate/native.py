@@ -13,8 +13,8 @@ The C source is generated here from the same fp32 transform matrices the torch p
 coefficient is a literal and the compiler drops the zeros and ones; it is compiled once per machine
 with the system's C compiler (``$CC``, else ``cc``) at ``-O3 -march=native`` into the user's cache
 (``$XDG_CACHE_HOME/sketchify/native``, else ``~/.cache/...``), keyed by the source, the compiler
-and the CPU's flags, and loaded with ctypes (which releases the GIL for each call, so images on
-separate cores run their kernels in parallel). Without a compiler -- or with ``SKETCHIFY_NATIVE=0``
+binary and the CPU's flags, and loaded with ctypes (which releases the GIL for each call, so
+images on separate cores run their kernels in parallel). Without a compiler -- or with ``SKETCHIFY_NATIVE=0``
 -- ``kernels()`` is None and the trunk runs the torch path: the same arithmetic within rounding.
 """
 
@@ -444,11 +444,12 @@ def _plan(m: int, width: int | None = None):
     width = width or (8 if _switch() == "avx2" else vector_width())
     src = source(m, width)
     flags = ["-O3", *arch, "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
-    version = subprocess.run(
-        [cc, "--version"], capture_output=True, text=True, timeout=30, check=True
-    ).stdout
+    # the compiler binary's identity stands for its version: no subprocess at every start-up
+    real = os.path.realpath(cc)
+    st = os.stat(real)
+    compiler = f"{real}:{st.st_size}:{st.st_mtime_ns}"
     key = hashlib.sha256(
-        "\0".join([src, cc, version, " ".join(flags), _cpu_flags()]).encode()
+        "\0".join([src, compiler, " ".join(flags), _cpu_flags()]).encode()
     ).hexdigest()[:24]
     return cc, flags, src, width, cache_dir() / f"winograd_f{m}_{key}.so"
 

@@ -371,7 +371,6 @@ class Translator:
         predicts from the checkpoint's header alone."""
         return "native" if self.native is not None else "torch"
 
-
     @property
     def load_size(self) -> int:
         return self.checkpoint.preprocess.load_size
