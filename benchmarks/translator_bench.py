@@ -236,10 +236,11 @@ def main() -> None:
     from sketchify.translate import native
 
     k = native.kernels(8)
-    print(
-        f"fast trunk: {'native, ' + str(k.width) + '-lane vectors (' + k.path.name + ')' if k else 'torch'}"
-        f" (SKETCHIFY_NATIVE={os.environ.get(native.ENV_SWITCH, 'unset')})"
-    )
+    kind = "torch"
+    if k:
+        gemms = f"our GEMMs (panels of {k.panel})" if k.panel else "torch's bmm GEMMs"
+        kind = f"native, {k.width}-lane vectors, {gemms} ({k.path.name})"
+    print(f"fast trunk: {kind} (SKETCHIFY_NATIVE={os.environ.get(native.ENV_SWITCH, 'unset')})")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         ckpt_path = make_checkpoint(args, work)

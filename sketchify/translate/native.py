@@ -321,6 +321,71 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
     }
 }
 
+/* The Winograd GEMMs: for each of npts points, C = A @ B, A (M x K, row stride lda), B packed in
+   panels of NR columns (N/NR panels, each K rows of NR contiguous floats), C (M x N, row stride
+   ldc); point p's matrices at A + p*sa, B + p*sb, C + p*sc. Register tiles of MR rows x NR
+   columns over the whole K (M and N are the tile's sizes here: the GEMM's are rows_a, cols_b;
+   each output one sum in k order: a row's results do not depend on M or
+   on the other rows). The packed B of the next point is prefetched into L2 while this one runs:
+   the filters (256 KB a point at 256 channels) stream from memory, and without the prefetch the
+   loop ran at 2/3 of the rate it reaches on cached filters (measured). */
+#define NR (2 * VW)
+#define MR (VW == 16 ? 8 : 4)
+#define GEMM_TILE(NAME, ROWS)                                                                  \
+    static inline void NAME(const float *restrict A, long lda, const float *restrict B,       \
+                            long K, float *restrict C, long ldc, const float *pf, long every,  \
+                            long lines) {                                                      \
+        v8 acc[ROWS][2];                                                                       \
+        for (int r = 0; r < ROWS; r++) acc[r][0] = acc[r][1] = (v8){0};                        \
+        long count = every;                                                                    \
+        for (long k = 0; k < K; k++) {                                                         \
+            if (--count == 0) {                                                                \
+                count = every;                                                                 \
+                if (lines > 0) { __builtin_prefetch(pf, 0, 2); pf += 16; lines--; }            \
+            }                                                                                  \
+            const v8 b0 = LD(B + k * NR), b1 = LD(B + k * NR + VW);                            \
+            for (int r = 0; r < ROWS; r++) {                                                   \
+                const float a = A[r * lda + k];                                                \
+                acc[r][0] += a * b0;                                                           \
+                acc[r][1] += a * b1;                                                           \
+            }                                                                                  \
+        }                                                                                      \
+        for (int r = 0; r < ROWS; r++) {                                                       \
+            ST(C + r * ldc, acc[r][0]);                                                        \
+            ST(C + r * ldc + VW, acc[r][1]);                                                   \
+        }                                                                                      \
+    }
+GEMM_TILE(gemm_tile, MR)
+GEMM_TILE(gemm_row, 1)
+
+void gemm_points(const float *A, long sa, long lda, const float *B, long sb, float *C, long sc,
+                 long ldc, long npts, long rows_a, long cols_b, long K) {
+    const long panels = cols_b / NR, calls = (rows_a + MR - 1) / MR * panels;
+    const long lines = (K * cols_b * 4 + 63) / 64, per_call = (lines + calls - 1) / calls;
+    const long every = per_call ? (K / per_call > 0 ? K / per_call : 1) : K + 1;
+    for (long p = 0; p < npts; p++) {
+        const float *a = A + p * sa, *b = B + p * sb, *next = B + (p + 1) * sb;
+        float *c = C + p * sc;
+        long q = 0;
+        for (long i = 0; i < rows_a; i += MR) {
+            const long rows = rows_a - i < MR ? rows_a - i : MR;
+            for (long j = 0; j < panels; j++, q++) {
+                /* this call's share of the next point's lines (none after the last point) */
+                long left = p + 1 < npts ? lines - q * per_call : 0;
+                left = left < 0 ? 0 : (left > per_call ? per_call : left);
+                const float *pf = next + q * per_call * 16, *bp = b + j * K * NR;
+                if (rows == MR) {
+                    gemm_tile(a + i * lda, lda, bp, K, c + i * ldc + j * NR, ldc, pf, every, left);
+                } else {
+                    for (long r = 0; r < rows; r++)
+                        gemm_row(a + (i + r) * lda, lda, bp, K, c + (i + r) * ldc + j * NR, ldc,
+                                 pf, every, r ? 0 : left);
+                }
+            }
+        }
+    }
+}
+
 /* Reflection padding by one pixel, in place: P is (H+2) x (W+2) pixels whose interior is set. */
 void reflect1(float *P, long Hp, long Wp, long sph, long spw, long C) {
     const size_t bytes = sizeof(float) * C;
@@ -378,9 +443,15 @@ class Kernels:
         self.norm_apply.argtypes = [p, i, i, i, i, i, p, p, d]
         self.tap_sum = lib.tap_sum
         self.tap_sum.argtypes = [p, i, i, i, i, i, p]
+        self.gemm_points = lib.gemm_points
+        self.gemm_points.argtypes = [p, i, i, p, i, p, i, i, i, i, i, i]
         for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1, self.norm_stats,
-                   self.norm_apply, self.tap_sum):  # fmt: skip
+                   self.norm_apply, self.tap_sum, self.gemm_points):  # fmt: skip
             fn.restype = None
+        # the GEMMs' panel width, where ours run: with AVX-512 they beat MKL's on streamed
+        # filters (prefetched); with AVX2 MKL's kernel is at the core's FMA peak and ours ~5%
+        # behind (measured), so torch's bmm stays
+        self.panel = 2 * width if width == 16 and _switch() != "bmm" else None
 
 
 def enabled() -> bool:
@@ -388,9 +459,10 @@ def enabled() -> bool:
 
 
 def _switch() -> str:
-    """``SKETCHIFY_NATIVE``: unset or 1 (build for this CPU), 0 (the torch path), or ``avx2``:
+    """``SKETCHIFY_NATIVE``: unset or 1 (build for this CPU), 0 (the torch path), ``avx2``:
     an AVX2 + FMA build with 8-lane vectors, what AVX2-only CPUs run (for measuring them on
-    an AVX-512 one, beside ``ATEN_CPU_CAPABILITY=avx2`` and ``MKL_ENABLE_INSTRUCTIONS=AVX2``)."""
+    an AVX-512 one, beside ``ATEN_CPU_CAPABILITY=avx2`` and ``MKL_ENABLE_INSTRUCTIONS=AVX2``),
+    or ``bmm``: the native kernels with torch's bmm for the GEMMs (for measuring ours)."""
     return os.environ.get(ENV_SWITCH, "1").strip().lower()
 
 

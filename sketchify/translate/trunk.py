@@ -6,7 +6,8 @@ and on one core, the blocks run on two reflection-padded buffers and the native 
 (``native.py``): conv 1's outputs go straight into the interior of a padded buffer with their
 norm's statistics gathered on the way out; the norm's affine and the ReLU apply as conv 2 reads
 its tiles (reflection padding commutes with both); conv 2's normalized outputs are added into the
-block's input buffer, which is re-padded in place for the next block. The GEMMs are torch's bmm.
+block's input buffer, which is re-padded in place for the next block. The GEMMs are the native
+kernels' where they have them (AVX-512: ``Kernels.panel``), else torch's bmm.
 
 Same arithmetic as the step-by-step ``fast`` path (Winograd F(8x8, 3x3), fp32, per-sample norms
 with the biased variance), summed in another order: after nine blocks of 256 channels the two
@@ -24,7 +25,7 @@ from torch import nn
 
 from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.native import Kernels
-from sketchify.translate.winograd import DEFAULT_TILE, WinogradConv3x3
+from sketchify.translate.winograd import DEFAULT_TILE, transformed_filters
 
 
 @dataclass(frozen=True)
@@ -76,12 +77,25 @@ def fusable(block: nn.Module, width: int = 8) -> bool:
     )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class _Conv:
+    """A conv's Winograd filters (``transformed_filters``, in panels where ``panel``) and bias."""
+
+    u: torch.Tensor
+    bias: torch.Tensor | None
+
+    @classmethod
+    def of(cls, conv: nn.Conv2d, panel: int | None) -> _Conv:
+        u = transformed_filters(conv.weight.detach().float(), DEFAULT_TILE, panel)
+        bias = None if conv.bias is None else conv.bias.detach().float().contiguous()
+        return cls(u, bias)
+
+
 class _Block:
-    def __init__(self, block: ResnetBlock) -> None:
+    def __init__(self, block: ResnetBlock, panel: int | None) -> None:
         mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]
         conv1, norm1, conv2, norm2 = mods[1], mods[2], mods[5], mods[6]
-        self.conv1 = WinogradConv3x3(conv1.weight.detach().float(), conv1.bias, DEFAULT_TILE)
-        self.conv2 = WinogradConv3x3(conv2.weight.detach().float(), conv2.bias, DEFAULT_TILE)
+        self.conv1, self.conv2 = _Conv.of(conv1, panel), _Conv.of(conv2, panel)
         self.norm1, self.norm2 = _norm(norm1), _norm(norm2)
 
 
@@ -99,7 +113,10 @@ class FusedResnetTrunk:
         if kernels.m != DEFAULT_TILE:
             raise ValueError(f"kernels for F({kernels.m}) where the trunk uses F({DEFAULT_TILE})")
         self.k = kernels
-        self.blocks = [_Block(b) for b in blocks]
+        c = next(m for m in blocks[0].conv_block if isinstance(m, nn.Conv2d)).in_channels
+        # our GEMMs where the kernels have them and the channels fill their panels, else bmm
+        self.panel = kernels.panel if kernels.panel and c % kernels.panel == 0 else None
+        self.blocks = [_Block(b, self.panel) for b in blocks]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = [self._one(x[i]) for i in range(x.shape[0])]
@@ -116,25 +133,23 @@ class FusedResnetTrunk:
         p = x.new_empty(hp, wp, c)  # the block's input, reflection-padded
         q = x.new_empty(hp, wp, c)  # conv 1's raw output, reflection-padded
         z = x.new_empty(h, w, c)  # conv 2's raw output
-        # tile-major (T, n*n, C): the kernels read and write a tile's points as one block, and
-        # bmm takes each point's (T, C) matrix with a row stride (as fast as contiguous ones)
+        # tile-major (T, n*n, C): the kernels read and write a tile's points as one block
         v = x.new_empty(t, n * n, c)
         prod = x.new_empty(t, n * n, c)
-        v_points, prod_points = v.permute(1, 0, 2), prod.permute(1, 0, 2)
         stats = np.zeros((3, c))
         p[1:-1, 1:-1].copy_(x.permute(1, 2, 0))
         k.reflect1(_ptr(p), hp, wp, row, px, c)
         interior_p, interior_q = _ptr(p) + 4 * (row + px), _ptr(q) + 4 * (row + px)
         for blk in self.blocks:
             k.wino_in(_ptr(p), hp, wp, row, px, c, th, tw, None, None, 0, _ptr(v))
-            torch.bmm(v_points, blk.conv1.u, out=prod_points)
+            self._gemms(v, blk.conv1.u, prod, t, c)
             stats[:] = 0.0
             k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv1), interior_q, h, w, row, px,
                        _ptr(stats))  # fmt: skip
             k.reflect1(_ptr(q), hp, wp, row, px, c)
             scale, shift = blk.norm1.affine(stats, h * w)
             k.wino_in(_ptr(q), hp, wp, row, px, c, th, tw, _ptr(scale), _ptr(shift), 1, _ptr(v))
-            torch.bmm(v_points, blk.conv2.u, out=prod_points)
+            self._gemms(v, blk.conv2.u, prod, t, c)
             stats[:] = 0.0
             k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv2), _ptr(z), h, w, w * c, c,
                        _ptr(stats))  # fmt: skip
@@ -145,8 +160,18 @@ class FusedResnetTrunk:
         y[0].copy_(p[1:-1, 1:-1])
         return y.permute(0, 3, 1, 2)  # (1, C, H, W) with channels-last strides
 
+    def _gemms(self, v: torch.Tensor, u: torch.Tensor, prod: torch.Tensor, t: int, c: int) -> None:
+        """prod[:, a] = v[:, a] @ u[a] for every point a: each point's (T, C) matrix is read
+        from the tile-major buffer with a row stride (bmm: as fast as a contiguous one)."""
+        points = v.shape[1]
+        if self.panel is None:
+            torch.bmm(v.permute(1, 0, 2), u, out=prod.permute(1, 0, 2))
+        else:
+            self.k.gemm_points(_ptr(v), c, points * c, _ptr(u), c * c, _ptr(prod), c,
+                               points * c, points, t, c, c)  # fmt: skip
 
-def _bias(conv: WinogradConv3x3) -> int | None:
+
+def _bias(conv: _Conv) -> int | None:
     return None if conv.bias is None else _ptr(conv.bias)
 
 

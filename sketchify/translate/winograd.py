@@ -81,6 +81,27 @@ def _rows_per_chunk(floats_per_row: int, rows: int) -> int:
     return max(1, min(rows, (1 << 18) // max(1, floats_per_row)))
 
 
+def transformed_filters(weight: torch.Tensor, m: int, panel: int | None = None) -> torch.Tensor:
+    """U[a, b] = G w G^T for F(m x m, 3 x 3), (Cout, Cin, 3, 3) -> (n*n, Cin, Cout); or, with
+    ``panel``, each point's (Cin, Cout) in panels of ``panel`` columns, (n*n, Cout/panel, Cin,
+    panel): the layout the native GEMM streams (a panel's rows are contiguous).
+
+    One GEMM by kron(G, G) from the filters taken in the output's order (an einsum, or batched
+    3x3 matmuls, took seconds per checkpoint), in the weight's dtype: its rounding (~1e-7) is far
+    below Winograd's own."""
+    _, g, _ = matrices(m)
+    n = m + R - 1
+    cout, cin = weight.shape[:2]
+    kron = torch.from_numpy(np.kron(g, g)).to(weight.device, weight.dtype)  # (n*n, 9)
+    if panel is None:
+        taps = weight.permute(1, 0, 2, 3).reshape(cin * cout, R * R)
+        return (kron @ taps.T).view(n * n, cin, cout)
+    if cout % panel:
+        raise ValueError(f"{cout} output channels are not panels of {panel}")
+    taps = weight.reshape(cout // panel, panel, cin, R * R).permute(0, 2, 1, 3)
+    return (kron @ taps.reshape(-1, R * R).T).view(n * n, cout // panel, cin, panel)
+
+
 class WinogradConv3x3:
     """A stride-1, unpadded ("valid") 3x3 conv, as ``F.conv2d(x, weight, bias)``.
 
@@ -95,19 +116,15 @@ class WinogradConv3x3:
     ) -> None:
         if weight.dim() != 4 or weight.shape[-2:] != (R, R):
             raise ValueError(f"Winograd needs a 3x3 kernel, got {tuple(weight.shape)}")
-        at, g, bt = matrices(m)
+        at, _, bt = matrices(m)
         self.m, self.n = m, m + R - 1
         dtype, device = weight.dtype, weight.device
         # U[a, b] = G w G^T, for the batched GEMM, as one GEMM by kron(G, G) (an einsum, or
         # batched 3x3 matmuls, took seconds per checkpoint); in the compute dtype: its rounding
         # (~1e-7) is far below Winograd's own
-        cout, cin = weight.shape[:2]
-        kron = torch.from_numpy(np.kron(g, g)).to(device, dtype)  # (n*n, 9)
-        # (n*n, Cin, Cout), as the GEMM writes it from the filters taken (Cin, Cout, 9): each
-        # point's GEMM takes (tiles, Cin) rows straight from a channels-last map and gives
-        # (tiles, Cout) rows that are channels-last again
-        taps = weight.detach().to(device, dtype).permute(1, 0, 2, 3).reshape(cin * cout, R * R)
-        self.u = (kron @ taps.T).view(self.n * self.n, cin, cout)
+        # (n*n, Cin, Cout): each point's GEMM takes (tiles, Cin) rows straight from a
+        # channels-last map and gives (tiles, Cout) rows that are channels-last again
+        self.u = transformed_filters(weight.detach().to(device, dtype), m)
         # the 1-D transforms: each 2-D one is two passes, over tile rows then tile columns
         self.bt = torch.from_numpy(bt).to(device, dtype)  # (n, n)
         self.at = torch.from_numpy(at).to(device, dtype)  # (m, n)

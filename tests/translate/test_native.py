@@ -12,7 +12,7 @@ from sketchify.translate import native
 from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.translator import Translator, _compile, _run
 from sketchify.translate.trunk import FusedResnetTrunk, fusable
-from sketchify.translate.winograd import WinogradConv3x3
+from sketchify.translate.winograd import WinogradConv3x3, transformed_filters
 
 K = native.kernels(8)
 needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler: the torch path runs")
@@ -113,6 +113,46 @@ def test_residual_and_reflection_padding():
     torch.testing.assert_close(p, want[0].permute(1, 2, 0), rtol=1e-6, atol=1e-6)
 
 
+def _packed(b: torch.Tensor, panel: int) -> torch.Tensor:
+    """(P, K, N) -> (P, N/panel, K, panel): the layout ``gemm_points`` streams."""
+    p, k, n = b.shape
+    return b.reshape(p, k, n // panel, panel).permute(0, 2, 1, 3).contiguous()
+
+
+@needs_compiler
+@pytest.mark.parametrize("width", [8, 16])
+@pytest.mark.parametrize(("rows", "depth"), [(64, 40), (13, 8), (1, 24), (8, 16)])
+def test_native_gemms_equal_matmul(width, rows, depth):
+    """Each point's (rows, depth) matrix read from a tile-major buffer with a row stride, as the
+    trunk keeps them; rows past the last full register tile; filters in panels of 2 vectors."""
+    k, points, panel = WIDTHS[width], 3, 2 * width
+    cols = 2 * panel
+    gen = torch.Generator().manual_seed(rows + depth)
+    a = torch.randn(rows, points, depth, generator=gen)  # tile-major: (tiles, points, channels)
+    b = torch.randn(points, depth, cols, generator=gen)
+    c = torch.full((rows, points, cols), float("nan"))
+    packed = _packed(b, panel)  # held: a pointer to a temporary would dangle
+    k.gemm_points(_ptr(a), depth, points * depth, _ptr(packed), depth * cols, _ptr(c),
+                  cols, points * cols, points, rows, cols, depth)  # fmt: skip
+    want = torch.bmm(a.permute(1, 0, 2).double(), b.double()).permute(1, 0, 2)
+    torch.testing.assert_close(c.double(), want, rtol=1e-5, atol=1e-5 * depth**0.5)
+    # a row's sums do not depend on how many rows there are (an image's bits, whatever its batch)
+    first = torch.full((1, points, cols), float("nan"))
+    k.gemm_points(_ptr(a), depth, points * depth, _ptr(packed), depth * cols,
+                  _ptr(first), cols, points * cols, points, 1, cols, depth)  # fmt: skip
+    assert torch.equal(first[0], c[0])
+
+
+def test_filters_in_panels_are_the_plain_filters_rearranged():
+    weight = torch.randn(64, 24, 3, 3, generator=torch.Generator().manual_seed(3))
+    plain = transformed_filters(weight, 8)
+    panels = transformed_filters(weight, 8, panel=32)
+    assert panels.shape == (100, 2, 24, 32)
+    torch.testing.assert_close(panels, _packed(plain, 32), rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="panels of 48"):
+        transformed_filters(weight, 8, panel=48)
+
+
 def _blocks(norm: str, dim: int = 16, n: int = 3, seed: int = 0) -> list[ResnetBlock]:
     torch.manual_seed(seed)
     blocks = [ResnetBlock(dim, norm, use_dropout=False) for _ in range(n)]
@@ -127,19 +167,21 @@ def _blocks(norm: str, dim: int = 16, n: int = 3, seed: int = 0) -> list[ResnetB
 
 
 @needs_compiler
-@pytest.mark.parametrize("width", [8, 16])
+@pytest.mark.parametrize(("width", "dim"), [(8, 16), (16, 16), (16, 32)])
 @pytest.mark.parametrize("norm", ["batch", "instance"])
 @pytest.mark.parametrize(("h", "w"), [(16, 16), (11, 19)])
-def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w, width):
+def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w, width, dim):
     """BatchNorm (PhotoSketch's per-image statistics, affine) and InstanceNorm (no affine, conv
-    biases); maps that do and do not split into 8x8 tiles."""
-    blocks = _blocks(norm)
+    biases); maps that do and do not split into 8x8 tiles; the GEMMs ours (16 lanes, channels in
+    panels of 32) or torch's."""
+    blocks = _blocks(norm, dim=dim)
     assert all(fusable(b) for b in blocks)
     trunk = FusedResnetTrunk(blocks, WIDTHS[width])
+    assert trunk.panel == (32 if (width, dim) == (16, 32) else None)
     cpu = torch.device("cpu")
     steps = _compile(blocks, torch.float32, cpu, winograd=True)
     exact = _compile(blocks, torch.float32, cpu, winograd=False)
-    x = torch.randn(2, 16, h, w).relu().contiguous(memory_format=torch.channels_last)
+    x = torch.randn(2, dim, h, w).relu().contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():
         got = trunk(x)
         want = _run(steps, x.clone())
@@ -262,8 +304,18 @@ def test_the_avx2_switch_builds_eight_lane_kernels_for_haswell(monkeypatch, tmp_
     monkeypatch.setenv(native.ENV_SWITCH, "avx2")
     k = native._load(8)
     assert k is not None and k.width == 8
+    assert k.panel is None  # AVX2: MKL's GEMMs are at the core's FMA peak, torch's bmm runs them
     y, _ = _conv(torch.randn(10, 10, 16), WinogradConv3x3(torch.randn(16, 16, 3, 3) / 12, None), k=k)
     assert y.shape == (8, 8, 16) and not y.isnan().any()
+
+
+@needs_compiler
+def test_our_gemms_run_with_16_lanes_unless_switched_to_bmm(monkeypatch):
+    assert native._load(8, width=16).panel == 32
+    monkeypatch.setenv(native.ENV_SWITCH, "bmm")
+    k = native._load(8, width=16)
+    assert k is not None and k.panel is None
+    assert FusedResnetTrunk(_blocks("batch", dim=32, n=1), k).panel is None
 
 
 @needs_compiler
