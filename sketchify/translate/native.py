@@ -361,6 +361,7 @@ GEMM_TILE(gemm_row, 1)
 void gemm_points(const float *A, long sa, long lda, const float *B, long sb, float *C, long sc,
                  long ldc, long npts, long rows_a, long cols_b, long K) {
     const long panels = cols_b / NR, calls = (rows_a + MR - 1) / MR * panels;
+    if (calls <= 0) return;
     const long lines = (K * cols_b * 4 + 63) / 64, per_call = (lines + calls - 1) / calls;
     const long every = per_call ? (K / per_call > 0 ? K / per_call : 1) : K + 1;
     for (long p = 0; p < npts; p++) {

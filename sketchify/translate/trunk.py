@@ -17,6 +17,7 @@ agree to ~5e-4 of a map's largest value, each as far from the exact ``fp32`` pat
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,25 +118,21 @@ class FusedResnetTrunk:
         # our GEMMs where the kernels have them and the channels fill their panels, else bmm
         self.panel = kernels.panel if kernels.panel and c % kernels.panel == 0 else None
         self.blocks = [_Block(b, self.panel) for b in blocks]
+        self._local = threading.local()  # per worker thread: its buffers
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = [self._one(x[i]) for i in range(x.shape[0])]
         return out[0] if len(out) == 1 else torch.cat(out)
 
     def _one(self, x: torch.Tensor) -> torch.Tensor:  # (C, H, W) -> (1, C, H, W) channels-last
-        k, m, n = self.k, self.k.m, self.k.n
+        k, m = self.k, self.k.m
         c, h, w = x.shape
         th, tw = -(-h // m), -(-w // m)
         t = th * tw
         hp, wp = h + 2, w + 2
         row, px = wp * c, c  # strides of a padded buffer, in floats
         x = x.float()
-        p = x.new_empty(hp, wp, c)  # the block's input, reflection-padded
-        q = x.new_empty(hp, wp, c)  # conv 1's raw output, reflection-padded
-        z = x.new_empty(h, w, c)  # conv 2's raw output
-        # tile-major (T, n*n, C): the kernels read and write a tile's points as one block
-        v = x.new_empty(t, n * n, c)
-        prod = x.new_empty(t, n * n, c)
+        p, q, z, v, prod = self._buffers(h, w, c, t)
         stats = np.zeros((3, c))
         p[1:-1, 1:-1].copy_(x.permute(1, 2, 0))
         k.reflect1(_ptr(p), hp, wp, row, px, c)
@@ -159,6 +156,25 @@ class FusedResnetTrunk:
         y = x.new_empty(1, h, w, c)
         y[0].copy_(p[1:-1, 1:-1])
         return y.permute(0, 3, 1, 2)  # (1, C, H, W) with channels-last strides
+
+    def _buffers(self, h: int, w: int, c: int, t: int) -> tuple[torch.Tensor, ...]:
+        """This thread's work buffers for an (h, w, c) map, kept for the next image of that size:
+        fresh ones are ~26 MB of new pages per image at 256 channels, each faulted in and zeroed
+        by the kernel (reusing them: ~1% less time per image, measured)."""
+        key = (h, w, c, t)
+        cached = getattr(self._local, "buffers", None)
+        if cached is None or cached[0] != key:
+            n, f32 = self.k.n, torch.float32
+            made = (
+                torch.empty(h + 2, w + 2, c, dtype=f32),  # p: the block's input, padded
+                torch.empty(h + 2, w + 2, c, dtype=f32),  # q: conv 1's raw output, padded
+                torch.empty(h, w, c, dtype=f32),  # z: conv 2's raw output
+                # tile-major (T, n*n, C): the kernels read and write a tile's points as a block
+                torch.empty(t, n * n, c, dtype=f32),  # v: the transformed tiles
+                torch.empty(t, n * n, c, dtype=f32),  # prod: the GEMMs' products
+            )
+            self._local.buffers = cached = (key, made)
+        return cached[1]
 
     def _gemms(self, v: torch.Tensor, u: torch.Tensor, prod: torch.Tensor, t: int, c: int) -> None:
         """prod[:, a] = v[:, a] @ u[a] for every point a: each point's (T, C) matrix is read

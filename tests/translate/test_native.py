@@ -192,6 +192,8 @@ def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w, width, dim):
     assert (got - ref).abs().max().item() <= 2e-3 * scale  # as close to exact as the steps are
     with torch.inference_mode():
         assert torch.equal(trunk(x[1:]), got[1:])  # an image's bits do not depend on its batch
+        trunk(torch.randn(1, dim, 9, 9).contiguous(memory_format=torch.channels_last))
+        assert torch.equal(trunk(x), got)  # nor on what the thread's buffers held before
 
 
 def test_blocks_the_trunk_cannot_take_are_left_to_the_steps():
