@@ -214,6 +214,7 @@ def _translate(args: argparse.Namespace) -> int:
     from concurrent.futures import ThreadPoolExecutor
 
     from sketchify.progress import bar as progress_bar
+    from sketchify.translate.digest import hash_ahead
 
     files, failed = _expand(args.images)
     # decoding the next batch and encoding the last one overlap the network's forward (cv2
@@ -221,6 +222,8 @@ def _translate(args: argparse.Namespace) -> int:
     # image libraries' import (~0.2 s) overlaps loading T
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
         io.submit(_import_image_io)
+        if args.translator and Path(args.translator).is_file():
+            io.submit(hash_ahead, args.translator)  # while torch imports: loading takes it
         translator = _load(args)
         out_dir = Path(args.out)
         out_dir.mkdir(parents=True, exist_ok=True)

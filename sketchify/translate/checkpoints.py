@@ -22,7 +22,6 @@ built module key for key and shape for shape; otherwise the error names the firs
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -36,6 +35,7 @@ import torch
 from torch import nn
 
 from sketchify.translate.configs import PreprocessConfig  # torch-free; re-exported
+from sketchify.translate.digest import file_sha256  # torch-free; re-exported
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import (
     GENERATORS,
@@ -163,14 +163,6 @@ def load_translator(
         return _load_safetensors(path, sha, config)
     state = _torch_load(path)
     return _from_state_dict(path, sha, state, config, PreprocessConfig(), {}, {})
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _load_safetensors(path: Path, sha: str, config: GeneratorConfig | None) -> TranslatorCheckpoint:
