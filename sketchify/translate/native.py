@@ -321,14 +321,14 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
     }
 }
 
-/* The Winograd GEMMs: for each of npts points, C = A @ B, A (M x K, row stride lda), B packed in
-   panels of NR columns (N/NR panels, each K rows of NR contiguous floats), C (M x N, row stride
-   ldc); point p's matrices at A + p*sa, B + p*sb, C + p*sc. Register tiles of MR rows x NR
-   columns over the whole K (M and N are the tile's sizes here: the GEMM's are rows_a, cols_b;
-   each output one sum in k order: a row's results do not depend on M or
-   on the other rows). The packed B of the next point is prefetched into L2 while this one runs:
-   the filters (256 KB a point at 256 channels) stream from memory, and without the prefetch the
-   loop ran at 2/3 of the rate it reaches on cached filters (measured). */
+/* The Winograd GEMMs: for each of npts points, C = A @ B with A (rows_a x K, row stride lda),
+   B packed in panels of NR columns (cols_b/NR panels, each K rows of NR contiguous floats) and
+   C (rows_a x cols_b, row stride ldc); point p's matrices at A + p*sa, B + p*sb, C + p*sc.
+   Register tiles of MR rows x NR columns over the whole K: each output is one sum in k order,
+   so a row's results depend neither on rows_a nor on the other rows. The next point's packed B
+   is prefetched into L2 while this one runs: the filters (256 KB a point at 256 channels)
+   stream from memory, and without the prefetch the loop ran at 2/3 of the rate it reaches on
+   cached filters (measured). */
 #define NR (2 * VW)
 #define MR (VW == 16 ? 8 : 4)
 #define GEMM_TILE(NAME, ROWS)                                                                  \
