@@ -330,7 +330,7 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
    stream from memory, and without the prefetch the loop ran at 2/3 of the rate it reaches on
    cached filters (measured). */
 #define NR (2 * VW)
-#define MR (VW == 16 ? 8 : 4)
+#define MR (VW == 16 ? 8 : 6) /* 16 or 12 accumulators: enough FMAs in flight, registers left */
 #define GEMM_TILE(NAME, ROWS)                                                                  \
     static inline void NAME(const float *restrict A, long lda, const float *restrict B,       \
                             long K, float *restrict C, long ldc, const float *pf, long every,  \
@@ -356,6 +356,7 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
         }                                                                                      \
     }
 GEMM_TILE(gemm_tile, MR)
+GEMM_TILE(gemm_quad, 4)
 GEMM_TILE(gemm_row, 1)
 
 void gemm_points(const float *A, long sa, long lda, const float *B, long sb, float *C, long sc,
@@ -377,8 +378,12 @@ void gemm_points(const float *A, long sa, long lda, const float *B, long sb, flo
                 const float *pf = next + q * per_call * 16, *bp = b + j * K * NR;
                 if (rows == MR) {
                     gemm_tile(a + i * lda, lda, bp, K, c + i * ldc + j * NR, ldc, pf, every, left);
-                } else {
-                    for (long r = 0; r < rows; r++)
+                } else { /* the last rows: fours, then ones */
+                    long r = 0;
+                    for (; r + 4 <= rows; r += 4)
+                        gemm_quad(a + (i + r) * lda, lda, bp, K, c + (i + r) * ldc + j * NR, ldc,
+                                  pf, every, r ? 0 : left);
+                    for (; r < rows; r++)
                         gemm_row(a + (i + r) * lda, lda, bp, K, c + (i + r) * ldc + j * NR, ldc,
                                  pf, every, r ? 0 : left);
                 }
@@ -449,22 +454,23 @@ class Kernels:
         for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1, self.norm_stats,
                    self.norm_apply, self.tap_sum, self.gemm_points):  # fmt: skip
             fn.restype = None
-        # the GEMMs' panel width, where ours run: with AVX-512 they beat MKL's on streamed
-        # filters (prefetched); with AVX2 MKL's kernel is at the core's FMA peak and ours ~5%
-        # behind (measured), so torch's bmm stays
-        self.panel = 2 * width if width == 16 and _switch() != "bmm" else None
+        # the GEMMs' panel width (None: torch's bmm runs them): ours were 1.0-1.05x MKL's via
+        # bmm at 256 channels with AVX-512 and 1.16-1.21x restricted to AVX2, 1.3-1.5x at 64
+        # (benchmarks/gemm_bench.py)
+        self.panel = None if "bmm" in _switches() else 2 * width
 
 
 def enabled() -> bool:
-    return _switch() not in ("0", "false", "no", "off")
+    return not _switches() & {"0", "false", "no", "off"}
 
 
-def _switch() -> str:
-    """``SKETCHIFY_NATIVE``: unset or 1 (build for this CPU), 0 (the torch path), ``avx2``:
-    an AVX2 + FMA build with 8-lane vectors, what AVX2-only CPUs run (for measuring them on
-    an AVX-512 one, beside ``ATEN_CPU_CAPABILITY=avx2`` and ``MKL_ENABLE_INSTRUCTIONS=AVX2``),
-    or ``bmm``: the native kernels with torch's bmm for the GEMMs (for measuring ours)."""
-    return os.environ.get(ENV_SWITCH, "1").strip().lower()
+def _switches() -> set[str]:
+    """``SKETCHIFY_NATIVE``, comma-separated: unset or 1 (build for this CPU), 0 (the torch
+    path), ``avx2`` (an AVX2 + FMA build with 8-lane vectors, what AVX2-only CPUs run: for
+    measuring them on an AVX-512 one, beside ``ATEN_CPU_CAPABILITY=avx2`` and
+    ``MKL_ENABLE_INSTRUCTIONS=AVX2``), ``bmm`` (the native kernels with torch's bmm for the
+    GEMMs: for measuring ours); e.g. ``avx2,bmm``."""
+    return {w.strip() for w in os.environ.get(ENV_SWITCH, "1").lower().split(",")}
 
 
 def cache_dir() -> Path:
@@ -513,8 +519,9 @@ def _plan(m: int, width: int | None = None):
     cc = _compiler()
     if cc is None:
         return None
-    arch = ["-march=haswell"] if _switch() == "avx2" else ["-march=native"]
-    width = width or (8 if _switch() == "avx2" else vector_width())
+    avx2 = "avx2" in _switches()
+    arch = ["-march=haswell"] if avx2 else ["-march=native"]
+    width = width or (8 if avx2 else vector_width())
     src = source(m, width)
     flags = ["-O3", *arch, "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
     # the compiler binary's identity stands for its version: no subprocess at every start-up

@@ -167,17 +167,17 @@ def _blocks(norm: str, dim: int = 16, n: int = 3, seed: int = 0) -> list[ResnetB
 
 
 @needs_compiler
-@pytest.mark.parametrize(("width", "dim"), [(8, 16), (16, 16), (16, 32)])
+@pytest.mark.parametrize(("width", "dim"), [(8, 16), (8, 24), (16, 16), (16, 32)])
 @pytest.mark.parametrize("norm", ["batch", "instance"])
 @pytest.mark.parametrize(("h", "w"), [(16, 16), (11, 19)])
 def test_fused_trunk_equals_the_step_by_step_fast_path(norm, h, w, width, dim):
     """BatchNorm (PhotoSketch's per-image statistics, affine) and InstanceNorm (no affine, conv
-    biases); maps that do and do not split into 8x8 tiles; the GEMMs ours (16 lanes, channels in
-    panels of 32) or torch's."""
+    biases); maps that do and do not split into 8x8 tiles; the GEMMs ours (channels in panels of
+    two vectors) or, where the channels do not fill them, torch's."""
     blocks = _blocks(norm, dim=dim)
     assert all(fusable(b) for b in blocks)
     trunk = FusedResnetTrunk(blocks, WIDTHS[width])
-    assert trunk.panel == (32 if (width, dim) == (16, 32) else None)
+    assert trunk.panel == (2 * width if dim % (2 * width) == 0 else None)
     cpu = torch.device("cpu")
     steps = _compile(blocks, torch.float32, cpu, winograd=True)
     exact = _compile(blocks, torch.float32, cpu, winograd=False)
@@ -306,18 +306,22 @@ def test_the_avx2_switch_builds_eight_lane_kernels_for_haswell(monkeypatch, tmp_
     monkeypatch.setenv(native.ENV_SWITCH, "avx2")
     k = native._load(8)
     assert k is not None and k.width == 8
-    assert k.panel is None  # AVX2: MKL's GEMMs are at the core's FMA peak, torch's bmm runs them
+    assert k.panel == 16  # our GEMMs, in panels of two 8-lane vectors
     y, _ = _conv(torch.randn(10, 10, 16), WinogradConv3x3(torch.randn(16, 16, 3, 3) / 12, None), k=k)
     assert y.shape == (8, 8, 16) and not y.isnan().any()
 
 
 @needs_compiler
-def test_our_gemms_run_with_16_lanes_unless_switched_to_bmm(monkeypatch):
-    assert native._load(8, width=16).panel == 32
+def test_our_gemms_run_unless_switched_to_bmm(monkeypatch, tmp_path):
+    assert native._load(8, width=16).panel == 32 and native._load(8, width=8).panel == 16
     monkeypatch.setenv(native.ENV_SWITCH, "bmm")
     k = native._load(8, width=16)
     assert k is not None and k.panel is None
     assert FusedResnetTrunk(_blocks("batch", dim=32, n=1), k).panel is None
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv(native.ENV_SWITCH, "avx2, bmm")  # the switches combine
+    k = native._load(8)
+    assert k is not None and (k.width, k.panel) == (8, None)
 
 
 @needs_compiler
