@@ -36,6 +36,24 @@ def descendants(pid: int) -> list[int]:
     return out
 
 
+def holding(pids: list[int], path: Path) -> list[int]:
+    """Those of ``pids`` with ``path`` open (their /proc/PID/fd links)."""
+    want, out = os.path.realpath(path), []
+    for pid in pids:
+        try:
+            fds = list(Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(fd) == want:
+                    out.append(pid)
+                    break
+            except OSError:
+                continue
+    return out
+
+
 def spawned_workers(pid: int) -> list[int]:
     """The multiprocessing spawn children of ``pid`` (not its resource tracker)."""
     return [c for c in _children().get(pid, []) if b"spawn_main" in cmdline(c)]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import cmdline, descendants
+from procs import cmdline, descendants, holding
 from relabel_fixtures import ACTION_NAMES, action_rows, write_recording
 
 from sketchify.cli import main
@@ -429,7 +429,8 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
     long_part = out / part_name("shard-000000.tar", 0)
     proc, workers = _relabel_with_workers(args, long_part.exists)
     assert workers and proc.poll() is None
-    os.kill(workers[0], signal.SIGKILL)
+    # the worker writing it: an idle one's death loses nothing, and the job may rightly end 0
+    os.kill((holding(workers, long_part) or workers)[0], signal.SIGKILL)
     assert not (out / "shard-000000.tar").exists(), "the long part ended before the kill"
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
