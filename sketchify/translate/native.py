@@ -1,5 +1,5 @@
 """Native kernels for the ``fast`` path: the residual trunk's Winograd transforms fused with its
-norms, padding and residual adds; per-sample norms; a tap conv's shifted adds.
+norms, padding and residual adds, and its GEMMs; per-sample norms; a tap conv's shifted adds.
 
 In plain torch each step of a residual block is its own pass over a 4 MB map (reflection pad,
 gather of overlapping tiles, two 1-D transform passes, the GEMMs, two more passes and a scatter,
@@ -7,7 +7,9 @@ the norm's statistics, its affine, the residual add): on one core the passes cos
 GEMMs. These kernels do, per 10x10 tile and per block of channels, in L1: the gather (with the
 previous norm's affine and ReLU applied on the way in, zeros past the edge) and both passes of
 B^T d B; and, from the GEMMs' products, both passes of A^T p A, the bias, the store into a
-(padded) map and the norm's statistics. The GEMMs stay torch's (MKL).
+(padded) map and the norm's statistics. The GEMMs between them are register-tiled over packed
+filters, the next point's prefetched (``gemm_points``: 1.0-1.1x MKL's with AVX-512, 1.2x with
+AVX2, measured by ``benchmarks/gemm_bench.py``).
 
 The C source is generated here from the same fp32 transform matrices the torch path uses, so each
 coefficient is a literal and the compiler drops the zeros and ones; it is compiled once per machine
