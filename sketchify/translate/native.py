@@ -338,6 +338,7 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
                             long K, float *restrict C, long ldc, const float *pf, long every,  \
                             long lines) {                                                      \
         v8 acc[ROWS][2];                                                                       \
+        _Pragma("GCC unroll 16")                                                               \
         for (int r = 0; r < ROWS; r++) acc[r][0] = acc[r][1] = (v8){0};                        \
         long count = every;                                                                    \
         for (long k = 0; k < K; k++) {                                                         \
@@ -352,6 +353,7 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
                 acc[r][1] += a * b1;                                                           \
             }                                                                                  \
         }                                                                                      \
+        _Pragma("GCC unroll 16")                                                               \
         for (int r = 0; r < ROWS; r++) {                                                       \
             ST(C + r * ldc, acc[r][0]);                                                        \
             ST(C + r * ldc + VW, acc[r][1]);                                                   \
