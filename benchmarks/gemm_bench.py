@@ -21,7 +21,7 @@ import torch
 
 from sketchify.translate import native
 from sketchify.translate.precisions import cpu_features, cpu_model
-from sketchify.translate.winograd import DEFAULT_TILE
+from sketchify.translate.winograd import DEFAULT_TILE, transformed_filters
 
 
 def parse_args() -> argparse.Namespace:
@@ -48,8 +48,10 @@ def main() -> None:
           f"the trunk uses {'ours' if k.panel else 'bmm'} here; torch {torch.__version__}, 1 thread")  # fmt: skip
     gen = torch.Generator().manual_seed(0)
     v = torch.randn(t, points, c, generator=gen)  # tile-major, as wino_in writes it
-    plain = [torch.randn(points, c, c, generator=gen) / c**0.5 for _ in range(args.convs)]
-    packed = [u.view(points, c, c // panel, panel).permute(0, 2, 1, 3).contiguous() for u in plain]
+    weights = [torch.randn(c, c, 3, 3, generator=gen) / (3 * c**0.5) for _ in range(args.convs)]
+    # the trunk's two layouts of the same transformed filters: bmm's and our panels
+    plain = [transformed_filters(w, DEFAULT_TILE) for w in weights]
+    packed = [transformed_filters(w, DEFAULT_TILE, panel) for w in weights]
     ours, theirs = torch.empty(t, points, c), torch.empty(t, points, c)
 
     def run_ours(i: int) -> None:

@@ -222,7 +222,7 @@ def _translate(args: argparse.Namespace) -> int:
     # image libraries' import (~0.2 s) overlaps loading T
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
         io.submit(_import_image_io)
-        if args.translator and Path(args.translator).is_file():
+        if args.translator:  # the bundled one is small; a bad path: hash_ahead leaves it to T's load
             io.submit(hash_ahead, args.translator)  # while torch imports: loading takes it
         translator = _load(args)
         out_dir = Path(args.out)
