@@ -47,6 +47,7 @@ from sketchify.translate.checkpoints import (
     load_translator,
     save_translator,
 )
+from sketchify.translate.engine import supports
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.precisions import cpu_features
 from sketchify.translate.resample import resize_bicubic
@@ -240,12 +241,18 @@ def main() -> None:
     if k:
         gemms = f"our GEMMs (panels of {k.panel})" if k.panel else "torch's bmm GEMMs"
         kind = f"native, {k.width}-lane vectors, {gemms} ({k.path.name})"
-    print(f"fast trunk: {kind} (SKETCHIFY_NATIVE={os.environ.get(native.ENV_SWITCH, 'unset')})")
+    print(f"fast kernels: {kind} (SKETCHIFY_NATIVE={os.environ.get(native.ENV_SWITCH, 'unset')})")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         ckpt_path = make_checkpoint(args, work)
         ckpt = load_translator(ckpt_path)
         g = ckpt.generator
+        refused = supports(g, k)
+        print(
+            "fast path: "
+            + (f"the torch steps ({refused})" if refused else "the native engine, every layer; "
+               "`sketchify translate` runs it without importing torch")
+        )  # fmt: skip
         files = []
         for i, img in enumerate(scenes(args.images, h, w)):
             files.append(work / "in" / f"img{i:03d}.jpg")

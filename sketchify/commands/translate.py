@@ -164,7 +164,7 @@ def _made_by(translator) -> str:
         "generator": cfg["generator"],
         "preprocess": cfg["preprocess"],
     }
-    if translator.precision == "fast":  # the native trunk or torch's: they round differently
+    if translator.precision == "fast":  # engine, native trunk or torch: they round differently
         record["kernels"] = translator.kernels
     return json.dumps(record, sort_keys=True, separators=(",", ":"))
 
@@ -258,7 +258,7 @@ def _translate(args: argparse.Namespace) -> int:
     kept = f", {len(done)} already there" if done else ""
     ran = translator.precision
     if ran == "fast":
-        ran += f", {translator.kernels} trunk"
+        ran += ", " + _KERNELS.get(translator.kernels, translator.kernels)
     print(
         f"{out_dir}: {written} sketches{kept} ({ran}, translator {translator.sha256[:12]})"
         + (f"; {len(failed)} inputs failed" if failed else "")
@@ -266,7 +266,24 @@ def _translate(args: argparse.Namespace) -> int:
     return 3 if failed else 0
 
 
+_KERNELS = {"engine": "native engine", "native": "native trunk", "torch": "torch kernels"}
+
+
 def _load(args: argparse.Namespace):
+    """T without torch where the engine runs it (``fast`` on CPU, our ResNet checkpoints: the
+    same bits, ~1 s less start-up), else ``Translator``."""
+    from sketchify.translate.engine import NativeTranslator
+
+    lite = NativeTranslator.load(
+        args.translator,
+        precision=args.precision,
+        device=args.device,
+        batch_size=args.batch_size,
+        num_threads=args.threads,
+        resize=args.resize,
+    )
+    if lite is not None:
+        return lite
     from sketchify.translate.translator import Translator
 
     return Translator.load(

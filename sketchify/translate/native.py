@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sketchify.translate.winograd import R, matrices
+from sketchify.translate.toomcook import R, matrices
 
 ENV_SWITCH = "SKETCHIFY_NATIVE"
 CB = 32
@@ -114,6 +114,7 @@ def _transform(name: str, mat: np.ndarray, affine_relu: bool = False) -> str:
 
 
 _PRELUDE = r"""
+#include <stdlib.h>
 #include <string.h>
 /* VW fp32 channels (the names say 8: VW is 8 or 16); unaligned loads and stores (any 4-byte
    aligned pointer); C, the channel count, is a multiple of VW */
@@ -396,6 +397,165 @@ void gemm_points(const float *A, long sa, long lda, const float *B, long sb, flo
     }
 }
 
+/* Direct convs (every conv of a ResNet generator outside its trunk, as the torch-free engine runs
+   them): Y[oy*syh + ox*syw + co] = bias[co] + sum over taps t and input channels ci of
+   X[oy*sxh + ox*sxw + off[t] + ci] * Wp[.., t*cin + ci, ..], for oy < OH, ox < OW. Strides and
+   tap offsets are in floats, so one kernel runs a padded stride-1 or stride-2 conv (sxw = the
+   stride times cin) and each output phase of a stride-2 transposed conv (its 1, 2 or 4 taps,
+   writing every other pixel: syw = 2 * cout). Wp: cout/NR panels of K = ntaps*cin rows of NR
+   floats, then, where cout leaves VW columns over, one panel of K rows of VW. Register tiles of
+   CMR pixels x NR channels over the whole K, as the GEMMs: one sum in (t, ci) order per output,
+   the same bits whatever the map's width. */
+#define CONV_TILE(NAME, ROWS, NV)                                                              \
+    static inline void NAME(const float *restrict X, long sxw, const long *off, long ntaps,    \
+                            long cin, const float *restrict B, const float *bias,             \
+                            float *restrict Y, long syw) {                                    \
+        v8 acc[ROWS][NV];                                                                     \
+        _Pragma("GCC unroll 16")                                                              \
+        for (int r = 0; r < ROWS; r++)                                                        \
+            for (int v = 0; v < NV; v++) acc[r][v] = bias ? LD(bias + v * VW) : (v8){0};       \
+        for (long t = 0; t < ntaps; t++) {                                                    \
+            const float *restrict a = X + off[t];                                             \
+            for (long ci = 0; ci < cin; ci++, B += NV * VW) {                                 \
+                v8 b[NV];                                                                     \
+                for (int v = 0; v < NV; v++) b[v] = LD(B + v * VW);                           \
+                _Pragma("GCC unroll 16")                                                      \
+                for (int r = 0; r < ROWS; r++) {                                              \
+                    const float x = a[r * sxw + ci];                                          \
+                    for (int v = 0; v < NV; v++) acc[r][v] += x * b[v];                       \
+                }                                                                             \
+            }                                                                                 \
+        }                                                                                     \
+        _Pragma("GCC unroll 16")                                                              \
+        for (int r = 0; r < ROWS; r++)                                                        \
+            for (int v = 0; v < NV; v++) ST(Y + r * syw + v * VW, acc[r][v]);                 \
+    }
+/* taller than the GEMMs' tiles: the filters come from L2 here, and 12 x 2 vectors (24
+   accumulators) ran 1.03-1.15x faster than 8 x 2 on the generator's convs with AVX-512; with
+   AVX2, 6 x 2 (12 of its 16 registers) beat 4 and 5 rows (measured) */
+#define CMR (VW == 16 ? 12 : 6)
+CONV_TILE(conv_tile2, CMR, 2)
+CONV_TILE(conv_oct2, 8, 2)
+CONV_TILE(conv_quad2, 4, 2)
+CONV_TILE(conv_one2, 1, 2)
+CONV_TILE(conv_tile1, CMR, 1)
+CONV_TILE(conv_oct1, 8, 1)
+CONV_TILE(conv_quad1, 4, 1)
+CONV_TILE(conv_one1, 1, 1)
+
+void conv_taps(const float *X, long sxh, long sxw, const long *off, long ntaps, long cin,
+               const float *Wp, long cout, const float *bias, float *Y, long syh, long syw,
+               long OH, long OW) {
+    const long panels = cout / NR, K = ntaps * cin;
+    for (long oy = 0; oy < OH; oy++) {
+        const float *x = X + oy * sxh;
+        float *y = Y + oy * syh;
+        for (long j = 0; j < panels; j++) {
+            const float *bp = Wp + j * K * NR, *bj = bias ? bias + j * NR : 0;
+            float *yj = y + j * NR;
+            long ox = 0;
+            for (; ox + CMR <= OW; ox += CMR)
+                conv_tile2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; CMR > 8 && ox + 8 <= OW; ox += 8)
+                conv_oct2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; ox + 4 <= OW; ox += 4)
+                conv_quad2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; ox < OW; ox++)
+                conv_one2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+        }
+        if (cout % NR) { /* the last VW channels */
+            const float *bp = Wp + panels * K * NR, *bj = bias ? bias + panels * NR : 0;
+            float *yj = y + panels * NR;
+            long ox = 0;
+            for (; ox + CMR <= OW; ox += CMR)
+                conv_tile1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; CMR > 8 && ox + 8 <= OW; ox += 8)
+                conv_oct1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; ox + 4 <= OW; ox += 4)
+                conv_quad1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+            for (; ox < OW; ox++)
+                conv_one1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+        }
+    }
+}
+
+/* A k x k conv with few outputs (pix2pix's last 7x7, ngf -> 1) on an H x W map of C channels
+   (C a multiple of VW, pixels contiguous), its reflection padding p folded in: Y (cout, OH, OW)
+   planes, OH = H + 2p - k + 1. Wt: (cout, k*k, C), tap (a, b) of output o at (o*k*k + a*k + b)*C.
+   Each output pixel is VW partial sums over (tap, channel block) in that order, added up
+   lane by lane at the end; eight pixels share each weight load. */
+static inline float hsum(v8 v) {
+    float s = 0.0f;
+    for (int l = 0; l < VW; l++) s += v[l];
+    return s;
+}
+#define PB 8
+void conv_few(const float *X, long H, long W, long C, const float *Wt, long k, long cout,
+              long p, const float *bias, float *Y) {
+    const long OH = H + 2 * p - k + 1, OW = W + 2 * p - k + 1;
+    for (long o = 0; o < cout; o++) {
+        const float *wo = Wt + o * k * k * C;
+        for (long i = 0; i < OH; i++) {
+            float *y = Y + (o * OH + i) * OW;
+            for (long j0 = 0; j0 < OW; j0 += PB) {
+                const long n = OW - j0 < PB ? OW - j0 : PB;
+                v8 acc[PB];
+                for (int q = 0; q < PB; q++) acc[q] = (v8){0};
+                for (long a = 0; a < k; a++) {
+                    const float *row = X + refl(i + a - p, H) * W * C;
+                    for (long b = 0; b < k; b++) {
+                        const float *w = wo + (a * k + b) * C;
+                        const float *px[PB];
+                        for (int q = 0; q < PB; q++)
+                            px[q] = row + refl(j0 + (q < n ? q : 0) + b - p, W) * C;
+                        for (long c = 0; c < C; c += VW) {
+                            const v8 wv = LD(w + c);
+                            for (int q = 0; q < PB; q++) acc[q] += LD(px[q] + c) * wv;
+                        }
+                    }
+                }
+                for (long q = 0; q < n; q++) y[j0 + q] = hsum(acc[q]) + (bias ? bias[o] : 0.0f);
+            }
+        }
+    }
+}
+
+/* Winograd filters U[a, b] = G w G^T for every (ci, co), in float64 rounded once to fp32, written
+   straight into the GEMMs' layout: (N*N, cout/panel, cin, panel) (panel = cout: (N*N, cin, cout)).
+   W: the 3x3 filters as (cin, 3, 3, cout); G: (N, 3) float64. Separable: for each row a of G,
+   Ta = G[a] w over the filters' rows (3 x cin x cout, in L2), then every point (a, b) from it,
+   so U is written once, in order. Returns 0, or -1 where the scratch cannot be had. */
+int winograd_filters(const float *W, long cin, long cout, long panel, const double *G,
+                     float *U) {
+    const long np = cout / panel, plane = cin * cout;
+    double *T = malloc(sizeof(double) * 3 * plane);
+    if (!T) return -1;
+    for (long a = 0; a < N; a++) {
+        const double g0 = G[a * 3], g1 = G[a * 3 + 1], g2 = G[a * 3 + 2];
+        for (long ci = 0; ci < cin; ci++)
+            for (long j = 0; j < 3; j++) {
+                const float *w = W + ci * 9 * cout + j * cout;
+                double *t = T + j * plane + ci * cout;
+                for (long co = 0; co < cout; co++)
+                    t[co] = g0 * (double)w[co] + g1 * (double)w[3 * cout + co]
+                          + g2 * (double)w[6 * cout + co];
+            }
+        for (long b = 0; b < N; b++) {
+            const double h0 = G[b * 3], h1 = G[b * 3 + 1], h2 = G[b * 3 + 2];
+            float *u = U + (a * N + b) * plane;
+            for (long jp = 0; jp < np; jp++)
+                for (long ci = 0; ci < cin; ci++) {
+                    const double *t0 = T + ci * cout + jp * panel;
+                    const double *t1 = t0 + plane, *t2 = t1 + plane;
+                    for (long l = 0; l < panel; l++)
+                        *u++ = (float)(t0[l] * h0 + t1[l] * h1 + t2[l] * h2);
+                }
+        }
+    }
+    free(T);
+    return 0;
+}
+
 /* Reflection padding by one pixel, in place: P is (H+2) x (W+2) pixels whose interior is set. */
 void reflect1(float *P, long Hp, long Wp, long sph, long spw, long C) {
     const size_t bytes = sizeof(float) * C;
@@ -455,9 +615,17 @@ class Kernels:
         self.tap_sum.argtypes = [p, i, i, i, i, i, p]
         self.gemm_points = lib.gemm_points
         self.gemm_points.argtypes = [p, i, i, p, i, p, i, i, i, i, i, i]
+        self.conv_taps = lib.conv_taps
+        self.conv_taps.argtypes = [p, i, i, p, i, i, p, i, p, p, i, i, i, i]
+        self.conv_few = lib.conv_few
+        self.conv_few.argtypes = [p, i, i, i, p, i, i, i, p, p]
+        self.winograd_filters = lib.winograd_filters
+        self.winograd_filters.argtypes = [p, i, i, i, p, p]
         for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1, self.norm_stats,
-                   self.norm_apply, self.tap_sum, self.gemm_points):  # fmt: skip
+                   self.norm_apply, self.tap_sum, self.gemm_points, self.conv_taps,
+                   self.conv_few):  # fmt: skip
             fn.restype = None
+        self.winograd_filters.restype = ctypes.c_int
         # the GEMMs' panel width (None: torch's bmm runs them): ours were 1.0-1.05x MKL's via
         # bmm at 256 channels with AVX-512 and 1.16-1.21x restricted to AVX2, 1.3-1.5x at 64
         # (benchmarks/gemm_bench.py)

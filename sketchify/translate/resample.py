@@ -14,8 +14,9 @@ Pillow's algorithm (``libImaging/Resample.c``), which this follows exactly:
   fractional bits (rounded half away from zero); sums start at 2**21 and are shifted down and
   clipped to 0..255.
 
-Integer accumulation makes the result independent of summation order, so a float64 sparse
-matmul by the banded weight matrix reproduces it exactly, in a few milliseconds.
+Integer accumulation makes the result independent of summation order, so float64 sums of the
+banded weights times the pixels, one tap at a time over the whole image, reproduce it exactly,
+in a few milliseconds. numpy only: the torch-free ``translate`` (``engine.py``) resizes with it.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ import math
 from functools import lru_cache
 
 import numpy as np
-import torch
 
 PRECISION_BITS = 32 - 8 - 2
 _A = -0.5  # PIL's bicubic "a"
@@ -61,34 +61,35 @@ def coefficients(in_size: int, out_size: int) -> tuple[np.ndarray, np.ndarray]:
     return xmin, fixed.astype(np.int32)
 
 
-@lru_cache(maxsize=64)
-def _weights(in_size: int, out_size: int) -> torch.Tensor:
-    """The banded (out, in) fixed-point weight matrix as a sparse float64 tensor."""
-    xmin, k = coefficients(in_size, out_size)
-    taps = xmin[:, None] + np.arange(k.shape[1])[None, :]  # (out, ksize) input indices
-    keep = (k != 0) & (taps < in_size)
-    rows = np.broadcast_to(np.arange(out_size)[:, None], k.shape)[keep]
-    index = torch.from_numpy(np.stack([rows, taps[keep]]).astype(np.int64))
-    values = torch.from_numpy(k[keep].astype(np.float64))
-    sparse = torch.sparse_coo_tensor(index, values, (out_size, in_size), check_invariants=True)
-    return sparse.coalesce()
+def _pass(x: np.ndarray, out_size: int) -> np.ndarray:
+    """Resample axis 0 of int32 pixels (in, M) -> (out, M), exactly as PIL's int32 loop.
 
-
-_ROUND = float(1 << (PRECISION_BITS - 1))
-_SCALE = 1.0 / (1 << PRECISION_BITS)
-
-
-def _pass(x: torch.Tensor, out_size: int) -> torch.Tensor:
-    """Resample axis 0 of float64 pixels (in, M) -> (out, M), exactly as PIL's int32 loop.
-
-    Pixel times fixed-point weight is below 2**31 and every sum an integer far below 2**53, so
-    float64 adds them exactly in any order; the power-of-two scale and floor are exact too.
+    The same integer sums (pixel times fixed-point weight, from 2**21), shifted down with the
+    sign (a floor) and clipped: integer addition is exact in any order, so a whole tap at a time.
     """
-    acc = torch.sparse.mm(_weights(x.shape[0], out_size), x)
-    return acc.add_(_ROUND).mul_(_SCALE).floor_().clamp_(0, 255)
+    xmin, k = coefficients(x.shape[0], out_size)
+    last = x.shape[0] - 1
+    acc = np.full((out_size, x.shape[1]), 1 << (PRECISION_BITS - 1), np.int32)
+    tmp = np.empty_like(acc)
+    for t in range(k.shape[1]):
+        w = k[:, t]
+        if not w.any():
+            continue
+        # taps past the image's end have weight 0 (coefficients clears them): read any pixel
+        np.take(x, np.minimum(xmin + t, last), axis=0, out=tmp)
+        tmp *= w[:, None]
+        acc += tmp
+    acc >>= PRECISION_BITS
+    return np.clip(acc, 0, 255, out=acc)
 
 
 PASS_ORDERS = ("pillow13", "horizontal")
+
+
+def pass_order(resize: str) -> str:
+    """The pass order of a checkpoint's ``preprocess.resize``: ``bicubic-pillow12`` is Pillow 4
+    to 12's (always horizontal first), ``bicubic`` Pillow 13's."""
+    return "horizontal" if resize == "bicubic-pillow12" else "pillow13"
 
 
 def vertical_first(h: int, w: int, height: int, width: int, order: str) -> bool:
@@ -111,32 +112,24 @@ def resize_bicubic(
     if image.dtype != np.uint8 or image.ndim not in (2, 3):
         raise ValueError(f"expected a uint8 (H, W[, C]) array, got {image.dtype} {image.shape}")
     v_first = vertical_first(image.shape[0], image.shape[1], height, width, order)
-    # small sparse products: one thread is several times faster than a contended pool
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return _resize(image, width, height, v_first)
-    finally:
-        torch.set_num_threads(previous)
+    return _resize(image, width, height, v_first)
 
 
-def _horizontal(x: torch.Tensor, width: int) -> torch.Tensor:  # (H, W, C) -> (H, width, C)
+def _horizontal(x: np.ndarray, width: int) -> np.ndarray:  # (H, W, C) -> (H, width, C)
     h, w, c = x.shape
-    cols = x.permute(1, 0, 2).contiguous().to(torch.float64).view(w, h * c)
-    return _pass(cols, width).view(width, h, c).permute(1, 0, 2)
+    cols = x.transpose(1, 0, 2).reshape(w, h * c).astype(np.int32)
+    return _pass(cols, width).reshape(width, h, c).transpose(1, 0, 2)
 
 
-def _vertical(x: torch.Tensor, height: int) -> torch.Tensor:  # (H, W, C) -> (height, W, C)
+def _vertical(x: np.ndarray, height: int) -> np.ndarray:  # (H, W, C) -> (height, W, C)
     h, w, c = x.shape
-    rows = x.contiguous().to(torch.float64).view(h, w * c)
-    return _pass(rows, height).view(height, w, c)
+    rows = x.reshape(h, w * c).astype(np.int32)
+    return _pass(rows, height).reshape(height, w, c)
 
 
 def _resize(image: np.ndarray, width: int, height: int, v_first: bool) -> np.ndarray:
-    if not image.flags.writeable or not image.flags.c_contiguous:
-        image = np.array(image, copy=True)  # torch.from_numpy wants a plain writable array
     gray = image.ndim == 2
-    x = torch.from_numpy(image[:, :, None] if gray else image)  # (H, W, C)
+    x = image[:, :, None] if gray else image  # (H, W, C)
     h, w, _ = x.shape
     if (h, w) == (height, width):
         return image.copy()
@@ -147,5 +140,5 @@ def _resize(image: np.ndarray, width: int, height: int, v_first: bool) -> np.nda
         x = _horizontal(x, width)
     if h != height and not v_first:
         x = _vertical(x, height)
-    out = x.to(torch.uint8)
-    return (out[:, :, 0] if gray else out).contiguous().numpy()
+    out = np.ascontiguousarray(x.astype(np.uint8))
+    return out[:, :, 0].copy() if gray else out

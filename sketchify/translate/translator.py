@@ -42,11 +42,12 @@ from torch.nn import functional as F
 
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
 from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
+from sketchify.translate.engine import ResnetEngine, as_rgb, normalized, supports, to_uint8
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
 from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
-from sketchify.translate.resample import resize_bicubic
+from sketchify.translate.resample import pass_order, resize_bicubic
 from sketchify.translate.trunk import FusedResnetTrunk, NativeNorm, fusable
 from sketchify.translate.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
 
@@ -312,6 +313,14 @@ class Translator:
         self.dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         fast_cpu = self.precision == "fast" and self.device.type == "cpu"
         self.native = kernels(DEFAULT_TILE) if fast_cpu else None
+        # every layer on the native kernels where they can run this generator (engine.py; the
+        # same bits as NativeTranslator, which runs it without torch), else the torch steps
+        self._engine = None
+        if self.native is not None and supports(checkpoint.generator, self.native) is None:
+            state = {k: v.detach().cpu().numpy() for k, v in checkpoint.state_dict.items()}
+            self._engine = ResnetEngine(state, checkpoint.generator, self.native, checkpoint.path)
+            self._steps: list[Step] = []
+            return
         with torch.inference_mode():
             self._steps = compile_generator(
                 checkpoint.build(copy=False),
@@ -365,10 +374,13 @@ class Translator:
 
     @property
     def kernels(self) -> str:
-        """What runs the ``fast`` trunk: ``native`` (``native.py``, compiled here) or ``torch``
-        (the two round differently; ``translate`` records it in each sketch's provenance).
-        Machine-given like the BLAS, so not part of ``config``, which relabel's manifest
-        predicts from the checkpoint's header alone."""
+        """What runs the ``fast`` path: ``engine`` (every layer on the native kernels,
+        ``engine.py``), ``native`` (the trunk on them, torch's convs around it: a generator the
+        engine does not run) or ``torch``. They round differently; ``translate`` records it in
+        each sketch's provenance. Machine-given like the BLAS, so not part of ``config``, which
+        relabel's manifest predicts from the checkpoint's header alone."""
+        if self._engine is not None:
+            return "engine"
         return "native" if self.native is not None else "torch"
 
     @property
@@ -384,12 +396,14 @@ class Translator:
 
     def _translate_batch(self, images: Sequence[np.ndarray], offset: int) -> list[np.ndarray]:
         rgb = [_as_rgb(img, offset + i) for i, img in enumerate(images)]
-        size = self.load_size
+        size, order = self.load_size, pass_order(self.checkpoint.preprocess.resize)
         # (B, S, S, 3) uint8; resizes are integer-exact, so running them on the cores is free
-        batch = np.stack(self._map(lambda img: resize_bicubic(img, size, size), rgb))
+        batch = np.stack(self._map(lambda img: resize_bicubic(img, size, size, order), rgb))
         sketches = self.forward_uint8(batch)  # (B, S, S) uint8
         pairs = list(zip(sketches, rgb, strict=True))
-        return self._map(lambda p: resize_bicubic(p[0], p[1].shape[1], p[1].shape[0]), pairs)
+        return self._map(
+            lambda p: resize_bicubic(p[0], p[1].shape[1], p[1].shape[0], order), pairs
+        )
 
     def _map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
         """``[fn(x) for x in items]``, on the CPU workers when there are several."""
@@ -407,6 +421,8 @@ class Translator:
 
     def forward_uint8(self, batch: np.ndarray) -> np.ndarray:
         """(B, S, S, 3) uint8 at load size -> (B, S, S) uint8 sketches at load size."""
+        if self._engine is not None:  # numpy in and out, as NativeTranslator (the same bits)
+            return np.stack(self._map(self._engine_one, list(batch)))
         with torch.inference_mode():
             x = torch.from_numpy(batch).to(self.device)
             # torchvision ToTensor + Normalize(0.5, 0.5), same float32 ops in the same order
@@ -417,6 +433,9 @@ class Translator:
             y = y[:, 0].float()  # (B, S, S)
             # upstream: (y + 1) / 2.0 * 255.0 then astype(uint8), i.e. truncation toward zero
             return y.add_(1).div_(2.0).mul_(255.0).to(torch.uint8).cpu().numpy()
+
+    def _engine_one(self, image: np.ndarray) -> np.ndarray:
+        return to_uint8(self._engine.forward(normalized(image))[0])
 
     def _forward_each(self, x: torch.Tensor) -> torch.Tensor:  # (B, 3, S, S) -> (B, out, S, S)
         """Image by image; on a multi-core CPU, one image per core, each on one thread.
@@ -445,13 +464,4 @@ class Translator:
         return _run(self._steps, x)
 
 
-def _as_rgb(img: np.ndarray, index: int) -> np.ndarray:
-    if not isinstance(img, np.ndarray) or img.dtype != np.uint8:
-        raise TranslatorError(
-            f"image {index}: expected a uint8 array, got {getattr(img, 'dtype', type(img))}"
-        )
-    if img.ndim == 2:
-        return np.repeat(img[:, :, None], 3, axis=2)  # as PIL's convert("RGB") of an "L" image
-    if img.ndim == 3 and img.shape[2] in (3, 4) and img.shape[0] > 0 and img.shape[1] > 0:
-        return np.ascontiguousarray(img[:, :, :3])  # RGBA: alpha dropped, as PIL's convert("RGB")
-    raise TranslatorError(f"image {index}: expected (H, W, 3) RGB, got shape {img.shape}")
+_as_rgb = as_rgb  # the one definition, torch-free, in engine.py

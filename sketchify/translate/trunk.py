@@ -1,13 +1,11 @@
-"""The ``fast`` path's residual trunk as one step: Winograd convs with their norms fused (native).
+"""The ``fast`` path's residual trunk as one torch step, for generators the engine does not run.
 
-A ResNet generator's trunk is n blocks of ``x + norm(conv(pad(relu(norm(conv(pad(x)))))))`` on
-one (C, H/4, W/4) map. Step by step in torch every op is a pass over that map; here, per image
-and on one core, the blocks run on two reflection-padded buffers and the native kernels
-(``native.py``): conv 1's outputs go straight into the interior of a padded buffer with their
-norm's statistics gathered on the way out; the norm's affine and the ReLU apply as conv 2 reads
-its tiles (reflection padding commutes with both); conv 2's normalized outputs are added into the
-block's input buffer, which is re-padded in place for the next block. The GEMMs are the native
-kernels' where they have them (AVX-512: ``Kernels.panel``), else torch's bmm.
+``engine.Trunk`` runs n blocks of ``x + norm(conv(pad(relu(norm(conv(pad(x)))))))`` on one
+(C, H/4, W/4) map with Winograd F(8x8, 3x3) and the norms fused (see there); ``Translator`` runs
+the whole generator on ``engine.ResnetEngine`` where it can. What is left to this module: the
+trunk as one step among torch's (``compile_generator``) for ResNets the engine refuses (channel
+counts off its vectors; the GEMMs then run on torch's bmm where the filters do not fill the
+native panels), and ``NativeNorm``, the other per-sample norms in place on the same kernels.
 
 Same arithmetic as the step-by-step ``fast`` path (Winograd F(8x8, 3x3), fp32, per-sample norms
 with the biased variance), summed in another order: after nine blocks of 256 channels the two
@@ -18,45 +16,24 @@ agree to ~5e-4 of a map's largest value, each as far from the exact ``fp32`` pat
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
+from sketchify.translate.engine import Norm, Trunk, TrunkBlock, TrunkConv
 from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.native import Kernels
-from sketchify.translate.winograd import DEFAULT_TILE, transformed_filters
-
-
-@dataclass(frozen=True)
-class _Norm:
-    """A per-sample norm's constants: affine weight and bias (None: not affine) and eps."""
-
-    weight: np.ndarray | None
-    bias: np.ndarray | None
-    eps: float
-
-    def affine(self, stats: np.ndarray, count: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(scale, shift) with norm(y) = y * scale + shift, from the kernels' shifted sums."""
-        pivot, s1, s2 = stats
-        mean1 = s1 / count
-        var = np.maximum(s2 / count - mean1 * mean1, 0.0)  # biased, as batch-of-one BN
-        scale = 1.0 / np.sqrt(var + self.eps)
-        if self.weight is not None:
-            scale = scale * self.weight
-        shift = -(pivot + mean1) * scale
-        if self.bias is not None:
-            shift = shift + self.bias
-        return torch.from_numpy(scale.astype(np.float32)), torch.from_numpy(shift.astype(np.float32))
+from sketchify.translate.toomcook import DEFAULT_TILE
+from sketchify.translate.winograd import transformed_filters
 
 
 def _as64(t: torch.Tensor | None) -> np.ndarray | None:
     return None if t is None else t.detach().double().cpu().numpy()
 
 
-def _norm(m: nn.Module) -> _Norm:
-    return _Norm(_as64(getattr(m, "weight", None)), _as64(getattr(m, "bias", None)), float(m.eps))
+def _norm(m: nn.Module) -> Norm:
+    return Norm(_as64(getattr(m, "weight", None)), _as64(getattr(m, "bias", None)), float(m.eps))
 
 
 def fusable(block: nn.Module, width: int = 8) -> bool:
@@ -78,35 +55,32 @@ def fusable(block: nn.Module, width: int = 8) -> bool:
     )  # fmt: skip
 
 
-@dataclass(frozen=True)
-class _Conv:
-    """A conv's Winograd filters (``transformed_filters``, in panels where ``panel``) and bias."""
-
-    u: torch.Tensor
-    bias: torch.Tensor | None
-
-    @classmethod
-    def of(cls, conv: nn.Conv2d, panel: int | None) -> _Conv:
-        u = transformed_filters(conv.weight.detach().float(), DEFAULT_TILE, panel)
-        bias = None if conv.bias is None else conv.bias.detach().float().contiguous()
-        return cls(u, bias)
+def _trunk_block(block: ResnetBlock, k: Kernels, panel: int | None) -> TrunkBlock:
+    mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]
+    conv1, norm1, conv2, norm2 = mods[1], mods[2], mods[5], mods[6]
+    return TrunkBlock(_trunk_conv(conv1, k, panel), _norm(norm1), _trunk_conv(conv2, k, panel),
+                      _norm(norm2))  # fmt: skip
 
 
-class _Block:
-    def __init__(self, block: ResnetBlock, panel: int | None) -> None:
-        mods = [m for m in block.conv_block if not isinstance(m, nn.Dropout)]
-        conv1, norm1, conv2, norm2 = mods[1], mods[2], mods[5], mods[6]
-        self.conv1, self.conv2 = _Conv.of(conv1, panel), _Conv.of(conv2, panel)
-        self.norm1, self.norm2 = _norm(norm1), _norm(norm2)
+def _trunk_conv(conv: nn.Conv2d, k: Kernels, panel: int | None) -> TrunkConv:
+    # torch's fp32 transform, as this step always had: its sketches keep their bits (the
+    # engine's float64 one rounds differently, and its sketches say "engine")
+    u = transformed_filters(conv.weight.detach().float().cpu(), k.m, panel).numpy()
+    bias = None if conv.bias is None else conv.bias.detach().float().cpu().numpy().copy()
+    return TrunkConv(u, bias)
 
 
-def _ptr(t: torch.Tensor | np.ndarray) -> int:
-    return t.data_ptr() if isinstance(t, torch.Tensor) else t.ctypes.data
+def _bmm(v: np.ndarray, u: np.ndarray, prod: np.ndarray, t: int, c: int) -> None:
+    """The Winograd GEMMs by torch's bmm, for channel counts that do not fill our panels: each
+    point's (T, C) matrix read from the tile-major buffer with a row stride."""
+    tv, tu, tp = torch.from_numpy(v), torch.from_numpy(u), torch.from_numpy(prod)
+    torch.bmm(tv.permute(1, 0, 2), tu, out=tp.permute(1, 0, 2))
 
 
 class FusedResnetTrunk:
     """Consecutive ``fusable`` ResNet blocks as one inference step, (B, C, H, W) fp32 ->
-    (B, C, H, W) channels-last, image by image."""
+    (B, C, H, W) channels-last, image by image, on ``engine.Trunk`` (the torch-free engine's
+    trunk: the same code, hence the same bits)."""
 
     def __init__(self, blocks: list[nn.Module], kernels: Kernels) -> None:
         if not blocks or not all(fusable(b, kernels.width) for b in blocks):
@@ -117,78 +91,32 @@ class FusedResnetTrunk:
         c = next(m for m in blocks[0].conv_block if isinstance(m, nn.Conv2d)).in_channels
         # our GEMMs where the kernels have them and the channels fill their panels, else bmm
         self.panel = kernels.panel if kernels.panel and c % kernels.panel == 0 else None
-        self.blocks = [_Block(b, self.panel) for b in blocks]
-        self._local = threading.local()  # per worker thread: its buffers
+        made = [_trunk_block(b, kernels, self.panel) for b in blocks]
+        self.trunk = Trunk(made, kernels, self.panel, gemms=_bmm)
+        self._local = threading.local()  # per worker thread: its padded input buffer
+
+    @property
+    def blocks(self) -> list[TrunkBlock]:
+        return self.trunk.blocks
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = [self._one(x[i]) for i in range(x.shape[0])]
         return out[0] if len(out) == 1 else torch.cat(out)
 
     def _one(self, x: torch.Tensor) -> torch.Tensor:  # (C, H, W) -> (1, C, H, W) channels-last
-        k, m = self.k, self.k.m
         c, h, w = x.shape
-        th, tw = -(-h // m), -(-w // m)
-        t = th * tw
-        hp, wp = h + 2, w + 2
-        row, px = wp * c, c  # strides of a padded buffer, in floats
-        x = x.float()
-        p, q, z, v, prod = self._buffers(h, w, c, t)
-        stats = np.zeros((3, c))
-        p[1:-1, 1:-1].copy_(x.permute(1, 2, 0))
-        k.reflect1(_ptr(p), hp, wp, row, px, c)
-        interior_p, interior_q = _ptr(p) + 4 * (row + px), _ptr(q) + 4 * (row + px)
-        for blk in self.blocks:
-            k.wino_in(_ptr(p), hp, wp, row, px, c, th, tw, None, None, 0, _ptr(v))
-            self._gemms(v, blk.conv1.u, prod, t, c)
-            stats[:] = 0.0
-            k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv1), interior_q, h, w, row, px,
-                       _ptr(stats))  # fmt: skip
-            k.reflect1(_ptr(q), hp, wp, row, px, c)
-            scale, shift = blk.norm1.affine(stats, h * w)
-            k.wino_in(_ptr(q), hp, wp, row, px, c, th, tw, _ptr(scale), _ptr(shift), 1, _ptr(v))
-            self._gemms(v, blk.conv2.u, prod, t, c)
-            stats[:] = 0.0
-            k.wino_out(_ptr(prod), th, tw, c, _bias(blk.conv2), _ptr(z), h, w, w * c, c,
-                       _ptr(stats))  # fmt: skip
-            scale, shift = blk.norm2.affine(stats, h * w)
-            k.residual(interior_p, row, px, _ptr(z), w * c, c, h, w, c, _ptr(scale), _ptr(shift))
-            k.reflect1(_ptr(p), hp, wp, row, px, c)
-        y = x.new_empty(1, h, w, c)
-        y[0].copy_(p[1:-1, 1:-1])
+        p = self._padded(h, w, c)
+        torch.from_numpy(p)[1:-1, 1:-1].copy_(x.float().permute(1, 2, 0))
+        self.trunk.run(p)
+        y = x.new_empty(1, h, w, c, dtype=torch.float32)
+        y[0].copy_(torch.from_numpy(p)[1:-1, 1:-1])
         return y.permute(0, 3, 1, 2)  # (1, C, H, W) with channels-last strides
 
-    def _buffers(self, h: int, w: int, c: int, t: int) -> tuple[torch.Tensor, ...]:
-        """This thread's work buffers for an (h, w, c) map, kept for the next image of that size:
-        fresh ones are ~26 MB of new pages per image at 256 channels, each faulted in and zeroed
-        by the kernel (reusing them: ~1% less time per image, measured)."""
-        key = (h, w, c, t)
-        cached = getattr(self._local, "buffers", None)
-        if cached is None or cached[0] != key:
-            n, f32 = self.k.n, torch.float32
-            made = (
-                torch.empty(h + 2, w + 2, c, dtype=f32),  # p: the block's input, padded
-                torch.empty(h + 2, w + 2, c, dtype=f32),  # q: conv 1's raw output, padded
-                torch.empty(h, w, c, dtype=f32),  # z: conv 2's raw output
-                # tile-major (T, n*n, C): the kernels read and write a tile's points as a block
-                torch.empty(t, n * n, c, dtype=f32),  # v: the transformed tiles
-                torch.empty(t, n * n, c, dtype=f32),  # prod: the GEMMs' products
-            )
-            self._local.buffers = cached = (key, made)
-        return cached[1]
-
-    def _gemms(self, v: torch.Tensor, u: torch.Tensor, prod: torch.Tensor, t: int, c: int) -> None:
-        """prod[:, a] = v[:, a] @ u[a] for every point a: each point's (T, C) matrix is read
-        from the tile-major buffer with a row stride (bmm: as fast as a contiguous one)."""
-        points = v.shape[1]
-        if self.panel is None:
-            torch.bmm(v.permute(1, 0, 2), u, out=prod.permute(1, 0, 2))
-        else:
-            self.k.gemm_points(_ptr(v), c, points * c, _ptr(u), c * c, _ptr(prod), c,
-                               points * c, points, t, c, c)  # fmt: skip
-
-
-def _bias(conv: _Conv) -> int | None:
-    return None if conv.bias is None else _ptr(conv.bias)
+    def _padded(self, h: int, w: int, c: int) -> np.ndarray:
+        cached = getattr(self._local, "p", None)
+        if cached is None or cached.shape != (h + 2, w + 2, c):
+            self._local.p = cached = np.empty((h + 2, w + 2, c), np.float32)
+        return cached
 
 
 class NativeNorm:
@@ -207,8 +135,9 @@ class NativeNorm:
             return self.fallback(x)
         stats = np.empty((3, c))
         for i in range(b):
-            at = _ptr(x) + 4 * i * x.stride(0)
-            self.k.norm_stats(at, h, w, w * c, c, c, _ptr(stats))
+            at = x.data_ptr() + 4 * i * x.stride(0)
+            self.k.norm_stats(at, h, w, w * c, c, c, stats.ctypes.data)
             scale, shift = self.norm.affine(stats, h * w)
-            self.k.norm_apply(at, h, w, w * c, c, c, _ptr(scale), _ptr(shift), int(self.relu))
+            self.k.norm_apply(at, h, w, w * c, c, c, scale.ctypes.data, shift.ctypes.data,
+                              int(self.relu))  # fmt: skip
         return x
