@@ -118,25 +118,59 @@ def _panels(taps: np.ndarray, nr: int, vw: int) -> np.ndarray:
 
 
 class _Direct:
-    """A conv run by ``conv_taps``: its packed taps (one set per output phase) and bias."""
+    """A conv run by ``conv_taps``: per output phase its taps and packed weights, and the bias.
 
-    def __init__(self, taps: list[tuple[list[tuple[int, int]], np.ndarray]], cin: int,
+    A phase's taps that are neighbouring pixels of one input row (a kernel row's, in (a, b)
+    order) merge into one tap of that many pixels' floats (NHWC pixels are contiguous): 7 taps of
+    21 floats for the first 7x7 conv instead of 49 of 3, the same products summed in the same
+    order, so the same bits."""
+
+    def __init__(self, phases: list[tuple[list[tuple[int, int]], np.ndarray]], cin: int,
                  cout: int, bias: np.ndarray | None, k: Kernels) -> None:  # fmt: skip
         nr = 2 * k.width
-        # per phase: [(dy, dx) input offsets] and its packed (ntaps, Cin, Cout) weights
-        self.phases = [(offsets, _panels(w, nr, k.width)) for offsets, w in taps]
         self.cin, self.cout, self.k = cin, cout, k
         self.bias = None if bias is None else np.ascontiguousarray(bias, np.float32)
+        self.taps: list[list[tuple[int, int]]] = []  # per phase: each merged tap's (dy, dx)
+        runs = []
+        for offsets, _ in phases:
+            run = _run(offsets)
+            self.taps.append(offsets[::run])
+            runs.append(run)
+        self.packed = [_panels(w, nr, k.width) for _, w in phases]  # (t, ci) order: unchanged
+        self._weights = np.array([w.ctypes.data for w in self.packed], np.uint64)
+        self._ntaps = np.array([len(t) for t in self.taps], np.int64)
+        self._cins = np.array([run * cin for run in runs], np.int64)
+        self._offsets: dict[int, np.ndarray] = {}  # per input row stride
 
-    def run(self, x: np.ndarray, at: int, sxh: int, step: int, y: np.ndarray, base: int,
-            syh: int, syw: int, oh: int, ow: int, phase: int = 0) -> None:  # fmt: skip
-        """Output pixel (i, j) of the phase from input pixel (i*step, j*step) of the map at
-        float ``at`` of x with row stride sxh (pixels of cin floats), into y at float base."""
-        offsets, wp = self.phases[phase]
-        off = np.array([dy * sxh + dx * self.cin for dy, dx in offsets], np.int64)
-        self.k.conv_taps(x.ctypes.data + 4 * at, step * sxh, step * self.cin, off.ctypes.data,
-                         len(offsets), self.cin, wp.ctypes.data, self.cout, _ptr(self.bias),
-                         y.ctypes.data + 4 * base, syh, syw, oh, ow)  # fmt: skip
+    def run(self, x: np.ndarray, at: int, sxh: int, step: int, y: np.ndarray,
+            bases: Sequence[int], syh: int, syw: int, oh: int, ow: int) -> None:  # fmt: skip
+        """Output pixel (i, j) of each phase from input pixel (i*step, j*step) of the map at
+        float ``at`` of x, row stride sxh floats (pixels of cin floats), into y from float
+        bases[phase], row stride syh, pixel stride syw."""
+        off = self._offsets.get(sxh)
+        if off is None:
+            flat = [dy * sxh + dx * self.cin for taps in self.taps for dy, dx in taps]
+            off = self._offsets[sxh] = np.array(flat, np.int64)
+        base = np.array(bases, np.int64)
+        self.k.conv_taps(x.ctypes.data + 4 * at, step * sxh, step * self.cin, len(self.taps),
+                         self._ntaps.ctypes.data, off.ctypes.data, self._cins.ctypes.data,
+                         self._weights.ctypes.data, self.cout, _ptr(self.bias), y.ctypes.data,
+                         base.ctypes.data, syh, syw, oh, ow)  # fmt: skip
+
+
+def _run(offsets: list[tuple[int, int]]) -> int:
+    """The length of the runs of neighbouring pixels (same dy, dx + 1) the taps split into, all
+    of one length; 1 where they do not."""
+    first = 1
+    while first < len(offsets) and offsets[first] == (offsets[0][0], offsets[0][1] + first):
+        first += 1
+    if len(offsets) % first:
+        return 1
+    for i in range(0, len(offsets), first):
+        dy, dx = offsets[i]
+        if offsets[i : i + first] != [(dy, dx + j) for j in range(first)]:
+            return 1
+    return first
 
 
 def _conv(w: np.ndarray, b: np.ndarray | None, k: Kernels) -> _Direct:
@@ -398,16 +432,15 @@ class ResnetEngine:
         """A conv whose (oh, ow) outputs go into the interior (from (1, 1)) of the zero-bordered
         dst; src's map starts at float ``at`` with row stride sxh."""
         row = dst.shape[1] * conv.cout
-        conv.run(src, at, sxh, step, dst, row + conv.cout, row, conv.cout, oh, ow)
+        conv.run(src, at, sxh, step, dst, [row + conv.cout], row, conv.cout, oh, ow)
 
     def _up(self, conv: _Direct, src: np.ndarray, at: int, sxh: int, dst: np.ndarray,
             dst_w: int, h: int, w: int) -> None:  # fmt: skip
         """A stride-2 transposed conv of the (h, w) map at float ``at`` of src (row stride sxh,
         zeros below and right of it) into dst's (2h, 2w) from (0, 0), rows of dst_w pixels."""
         row = dst_w * conv.cout
-        for phase, (py, px) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-            conv.run(src, at, sxh, 1, dst, (py * dst_w + px) * conv.cout, 2 * row,
-                     2 * conv.cout, h, w, phase)  # fmt: skip
+        bases = [(py * dst_w + px) * conv.cout for py in (0, 1) for px in (0, 1)]
+        conv.run(src, at, sxh, 1, dst, bases, 2 * row, 2 * conv.cout, h, w)
 
     def _norm_relu(self, norm: Norm, x: np.ndarray, i0: int, j0: int, h: int, w: int,
                    wp: int | None = None) -> None:  # fmt: skip

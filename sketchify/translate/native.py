@@ -443,38 +443,47 @@ CONV_TILE(conv_oct1, 8, 1)
 CONV_TILE(conv_quad1, 4, 1)
 CONV_TILE(conv_one1, 1, 1)
 
-void conv_taps(const float *X, long sxh, long sxw, const long *off, long ntaps, long cin,
-               const float *Wp, long cout, const float *bias, float *Y, long syh, long syw,
-               long OH, long OW) {
+/* One output row: OW pixels from x (pixel j's taps at x + j*sxw + off[t]) into y (pixel j at
+   y + j*syw), panel by panel (each block of pixels running every panel while its inputs are in
+   L1 was no faster, 0.78x on the 7x7: measured). */
+#define CONV_PANEL(TILE, TAIL8, QUAD, ONE, B, BIAS, Y)                                         \
+    {                                                                                         \
+        long ox = 0;                                                                          \
+        for (; ox + CMR <= OW; ox += CMR)                                                     \
+            TILE(x + ox * sxw, sxw, off, ntaps, cin, B, BIAS, Y + ox * syw, syw);             \
+        for (; CMR > 8 && ox + 8 <= OW; ox += 8)                                              \
+            TAIL8(x + ox * sxw, sxw, off, ntaps, cin, B, BIAS, Y + ox * syw, syw);            \
+        for (; ox + 4 <= OW; ox += 4)                                                         \
+            QUAD(x + ox * sxw, sxw, off, ntaps, cin, B, BIAS, Y + ox * syw, syw);             \
+        for (; ox < OW; ox++)                                                                 \
+            ONE(x + ox * sxw, sxw, off, ntaps, cin, B, BIAS, Y + ox * syw, syw);              \
+    }
+static void conv_row(const float *x, long sxw, const long *off, long ntaps, long cin,
+                     const float *Wp, long cout, const float *bias, float *y, long syw, long OW) {
     const long panels = cout / NR, K = ntaps * cin;
+    for (long j = 0; j < panels; j++)
+        CONV_PANEL(conv_tile2, conv_oct2, conv_quad2, conv_one2, Wp + j * K * NR,
+                   bias ? bias + j * NR : 0, y + j * NR)
+    if (cout % NR) /* the last VW channels */
+        CONV_PANEL(conv_tile1, conv_oct1, conv_quad1, conv_one1, Wp + panels * K * NR,
+                   bias ? bias + panels * NR : 0, y + panels * NR)
+}
+
+/* nph convs over the same input, row by row: output row oy of phase p is conv_row of input row
+   oy (X + oy*sxh) with the phase's ntaps[p] taps (their offsets one after another in off) of
+   cins[p] floats, its weights Wps[p], into Y + ybase[p] + oy*syh. A stride-2 transposed conv is
+   four such phases; a plain conv one. Each input row is read by every phase while it is in
+   cache (phase by phase over the whole map, the transposed convs streamed their input four
+   times). */
+void conv_taps(const float *X, long sxh, long sxw, long nph, const long *ntaps, const long *off,
+               const long *cins, const float *const *Wps, long cout, const float *bias, float *Y,
+               const long *ybase, long syh, long syw, long OH, long OW) {
     for (long oy = 0; oy < OH; oy++) {
-        const float *x = X + oy * sxh;
-        float *y = Y + oy * syh;
-        for (long j = 0; j < panels; j++) {
-            const float *bp = Wp + j * K * NR, *bj = bias ? bias + j * NR : 0;
-            float *yj = y + j * NR;
-            long ox = 0;
-            for (; ox + CMR <= OW; ox += CMR)
-                conv_tile2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; CMR > 8 && ox + 8 <= OW; ox += 8)
-                conv_oct2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; ox + 4 <= OW; ox += 4)
-                conv_quad2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; ox < OW; ox++)
-                conv_one2(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-        }
-        if (cout % NR) { /* the last VW channels */
-            const float *bp = Wp + panels * K * NR, *bj = bias ? bias + panels * NR : 0;
-            float *yj = y + panels * NR;
-            long ox = 0;
-            for (; ox + CMR <= OW; ox += CMR)
-                conv_tile1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; CMR > 8 && ox + 8 <= OW; ox += 8)
-                conv_oct1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; ox + 4 <= OW; ox += 4)
-                conv_quad1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
-            for (; ox < OW; ox++)
-                conv_one1(x + ox * sxw, sxw, off, ntaps, cin, bp, bj, yj + ox * syw, syw);
+        const long *o = off;
+        for (long p = 0; p < nph; p++) {
+            conv_row(X + oy * sxh, sxw, o, ntaps[p], cins[p], Wps[p], cout, bias,
+                     Y + ybase[p] + oy * syh, syw, OW);
+            o += ntaps[p];
         }
     }
 }
@@ -616,7 +625,7 @@ class Kernels:
         self.gemm_points = lib.gemm_points
         self.gemm_points.argtypes = [p, i, i, p, i, p, i, i, i, i, i, i]
         self.conv_taps = lib.conv_taps
-        self.conv_taps.argtypes = [p, i, i, p, i, i, p, i, p, p, i, i, i, i]
+        self.conv_taps.argtypes = [p, i, i, i, p, p, p, p, i, p, p, p, i, i, i, i]
         self.conv_few = lib.conv_few
         self.conv_few.argtypes = [p, i, i, i, p, i, i, i, p, p]
         self.winograd_filters = lib.winograd_filters

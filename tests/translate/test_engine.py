@@ -78,7 +78,7 @@ def test_direct_convs_match_torch():
         conv = engine._conv(w7, bias, K)
         xp = np.ascontiguousarray(np.pad(x[0].transpose(1, 2, 0), ((3, 3), (3, 3), (0, 0))))
         y = np.zeros((h, w, cout), np.float32)
-        conv.run(xp, 0, xp.shape[1] * cin, 1, y, 0, w * cout, cout, h, w)
+        conv.run(xp, 0, xp.shape[1] * cin, 1, y, [0], w * cout, cout, h, w)
         want = F.conv2d(torch.from_numpy(x), torch.from_numpy(w7), torch.from_numpy(bias), 1, 3)
         assert np.abs(y - want[0].permute(1, 2, 0).numpy()).max() <= 1e-4
 
@@ -87,7 +87,7 @@ def test_direct_convs_match_torch():
         xp = np.ascontiguousarray(np.pad(x[0].transpose(1, 2, 0), ((1, 1), (1, 1), (0, 0))))
         oh, ow = (h - 1) // 2 + 1, (w - 1) // 2 + 1
         y = np.zeros((oh, ow, cout), np.float32)
-        conv.run(xp, 0, xp.shape[1] * cin, 2, y, 0, ow * cout, cout, oh, ow)
+        conv.run(xp, 0, xp.shape[1] * cin, 2, y, [0], ow * cout, cout, oh, ow)
         want = F.conv2d(torch.from_numpy(x), torch.from_numpy(w3), None, 2, 1)
         assert np.abs(y - want[0].permute(1, 2, 0).numpy()).max() <= 1e-4
 
@@ -99,9 +99,8 @@ def test_direct_convs_match_torch():
     xp = np.zeros((h + 1, w + 1, cin), np.float32)  # zeros below and right
     xp[:h, :w] = x[0].transpose(1, 2, 0)
     y = np.zeros((2 * h, 2 * w, cout), np.float32)
-    for phase, (py, px) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        conv.run(xp, 0, (w + 1) * cin, 1, y, (py * 2 * w + px) * cout, 4 * w * cout, 2 * cout,
-                 h, w, phase)  # fmt: skip
+    bases = [(py * 2 * w + px) * cout for py in (0, 1) for px in (0, 1)]
+    conv.run(xp, 0, (w + 1) * cin, 1, y, bases, 4 * w * cout, 2 * cout, h, w)
     want = F.conv_transpose2d(torch.from_numpy(x), torch.from_numpy(wt), torch.from_numpy(bias),
                               2, 1, 1)  # fmt: skip
     assert np.abs(y - want[0].permute(1, 2, 0).numpy()).max() <= 1e-4
