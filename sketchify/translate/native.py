@@ -331,7 +331,9 @@ void tap_sum(const float *Z, long k, long cout, long H, long W, long p, float *Y
    so a row's results depend neither on rows_a nor on the other rows. The next point's packed B
    is prefetched into L2 while this one runs: the filters (256 KB a point at 256 channels)
    stream from memory, and without the prefetch the loop ran at 2/3 of the rate it reaches on
-   cached filters (measured). */
+   cached filters (measured). A's rows lie a tile's points apart (100 KB in the trunk), too
+   far for the hardware's prefetcher: each panel's call fetches one row of the next block into
+   L1 (2-6% less time per image, both vector widths, measured in the network). */
 #define NR (2 * VW)
 #define MR (VW == 16 ? 8 : 6) /* 16 or 12 accumulators: enough FMAs in flight, registers left */
 #define GEMM_TILE(NAME, ROWS)                                                                  \
@@ -381,6 +383,12 @@ void gemm_points(const float *A, long sa, long lda, const float *B, long sb, flo
                 long left = p + 1 < npts ? lines - q * per_call : 0;
                 left = left < 0 ? 0 : (left > per_call ? per_call : left);
                 const float *pf = next + q * per_call * 16, *bp = b + j * K * NR;
+                if (j < MR) { /* row j of A's next block of rows (or the next point's first) */
+                    const int more = i + MR < rows_a;
+                    const float *na = more ? a + (i + MR + j) * lda : a + sa + j * lda;
+                    if (more ? i + MR + j < rows_a : p + 1 < npts && j < rows_a)
+                        for (long l = 0; l < K; l += 16) __builtin_prefetch(na + l, 0, 3);
+                }
                 if (rows == MR) {
                     gemm_tile(a + i * lda, lda, bp, K, c + i * ldc + j * NR, ldc, pf, every, left);
                 } else { /* the last rows: fours, then ones */
@@ -491,40 +499,82 @@ void conv_taps(const float *X, long sxh, long sxw, long nph, const long *ntaps, 
 /* A k x k conv with few outputs (pix2pix's last 7x7, ngf -> 1) on an H x W map of C channels
    (C a multiple of VW, pixels contiguous), its reflection padding p folded in: Y (cout, OH, OW)
    planes, OH = H + 2p - k + 1. Wt: (cout, k*k, C), tap (a, b) of output o at (o*k*k + a*k + b)*C.
-   Each output pixel is VW partial sums over (tap, channel block) in that order, added up
-   lane by lane at the end; eight pixels share each weight load. */
+   Each output pixel is VW partial sums, added up lane by lane at the end: where a 7x7's inputs
+   all lie inside the row, over kernel rows, channel blocks, then taps (few_slide7: 1.9x the
+   speed); at the edges and for other k, over taps then channel blocks, eight pixels sharing
+   each weight load (few_block). Every pixel always takes the same path: deterministic. */
 static inline float hsum(v8 v) {
     float s = 0.0f;
     for (int l = 0; l < VW; l++) s += v[l];
     return s;
 }
 #define PB 8
+/* Eight output pixels at j0 (n of them real) of output row i, any k: per tap, each pixel's input
+   looked up (mirrored at the edges). */
+static void few_block(const float *X, long H, long W, long C, const float *wo, long k, long p,
+                      long i, long j0, long n, float *y, float b0) {
+    v8 acc[PB];
+    for (int q = 0; q < PB; q++) acc[q] = (v8){0};
+    for (long a = 0; a < k; a++) {
+        const float *row = X + refl(i + a - p, H) * W * C;
+        for (long b = 0; b < k; b++) {
+            const float *w = wo + (a * k + b) * C;
+            const float *px[PB];
+            for (int q = 0; q < PB; q++) px[q] = row + refl(j0 + (q < n ? q : 0) + b - p, W) * C;
+            for (long c = 0; c < C; c += VW) {
+                const v8 wv = LD(w + c);
+                for (int q = 0; q < PB; q++) acc[q] += LD(px[q] + c) * wv;
+            }
+        }
+    }
+    for (long q = 0; q < n; q++) y[j0 + q] = hsum(acc[q]) + b0;
+}
+
+/* SB output pixels of a 7x7 whose inputs are all inside the row (no mirroring): each input
+   vector is loaded once and multiplied by the (up to) seven taps that use it, the row's seven
+   weight vectors held in registers (per-pixel loads made the kernel load-bound: ~38 GFLOP/s). */
+#define SB (VW == 16 ? 16 : 6)
+static void few_slide7(const float *X, long W, long C, const float *wo, const long *rows,
+                       long j0, float *y, float b0) {
+    v8 acc[SB];
+    for (int q = 0; q < SB; q++) acc[q] = (v8){0};
+    for (long a = 0; a < 7; a++) {
+        const float *row = X + rows[a] * W * C + (j0 - 3) * C;
+        for (long c = 0; c < C; c += VW) {
+            v8 wv[7];
+            for (int b = 0; b < 7; b++) wv[b] = LD(wo + (a * 7 + b) * C + c);
+            _Pragma("GCC unroll 32")
+            for (int q = 0; q < SB + 6; q++) {
+                const v8 xv = LD(row + q * C + c);
+                _Pragma("GCC unroll 7")
+                for (int b = 0; b < 7; b++)
+                    if (q - b >= 0 && q - b < SB) acc[q - b] += xv * wv[b];
+            }
+        }
+    }
+    for (int q = 0; q < SB; q++) y[j0 + q] = hsum(acc[q]) + b0;
+}
+
 void conv_few(const float *X, long H, long W, long C, const float *Wt, long k, long cout,
               long p, const float *bias, float *Y) {
     const long OH = H + 2 * p - k + 1, OW = W + 2 * p - k + 1;
     for (long o = 0; o < cout; o++) {
         const float *wo = Wt + o * k * k * C;
+        const float b0 = bias ? bias[o] : 0.0f;
         for (long i = 0; i < OH; i++) {
             float *y = Y + (o * OH + i) * OW;
-            for (long j0 = 0; j0 < OW; j0 += PB) {
-                const long n = OW - j0 < PB ? OW - j0 : PB;
-                v8 acc[PB];
-                for (int q = 0; q < PB; q++) acc[q] = (v8){0};
-                for (long a = 0; a < k; a++) {
-                    const float *row = X + refl(i + a - p, H) * W * C;
-                    for (long b = 0; b < k; b++) {
-                        const float *w = wo + (a * k + b) * C;
-                        const float *px[PB];
-                        for (int q = 0; q < PB; q++)
-                            px[q] = row + refl(j0 + (q < n ? q : 0) + b - p, W) * C;
-                        for (long c = 0; c < C; c += VW) {
-                            const v8 wv = LD(w + c);
-                            for (int q = 0; q < PB; q++) acc[q] += LD(px[q] + c) * wv;
-                        }
-                    }
-                }
-                for (long q = 0; q < n; q++) y[j0 + q] = hsum(acc[q]) + (bias ? bias[o] : 0.0f);
+            long rows[7];
+            for (long a = 0; a < 7 && a < k; a++) rows[a] = refl(i + a - p, H);
+            long j0 = 0;
+            if (k == 7 && p == 3) { /* the edges mirrored pixel by pixel, the middle sliding */
+                const long lo = 3, hi = W - 3; /* outputs whose 7 inputs lie in [0, W) */
+                for (; j0 < lo; j0 += PB)
+                    few_block(X, H, W, C, wo, k, p, i, j0, lo - j0 < PB ? lo - j0 : PB, y, b0);
+                j0 = lo;
+                for (; j0 + SB <= hi; j0 += SB) few_slide7(X, W, C, wo, rows, j0, y, b0);
             }
+            for (; j0 < OW; j0 += PB)
+                few_block(X, H, W, C, wo, k, p, i, j0, OW - j0 < PB ? OW - j0 : PB, y, b0);
         }
     }
 }

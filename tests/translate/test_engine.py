@@ -106,16 +106,19 @@ def test_direct_convs_match_torch():
     assert np.abs(y - want[0].permute(1, 2, 0).numpy()).max() <= 1e-4
 
 
-def test_few_output_conv_folds_its_reflection_padding():
+@pytest.mark.parametrize(("k", "w"), [(7, 45), (7, 13), (7, 4), (5, 30)])
+def test_few_output_conv_folds_its_reflection_padding(k, w):
+    """conv_few: the sliding 7x7 in a row's middle, mirrored pixels at its edges, other k."""
     rng = np.random.default_rng(2)
-    c, h, w = 2 * K.width, 11, 13
+    c, h, p = 2 * K.width, 11, k // 2
     x = rng.standard_normal((h, w, c)).astype(np.float32)
-    wt = rng.standard_normal((2, c, 7, 7)).astype(np.float32) * 0.1
+    wt = rng.standard_normal((2, c, k, k)).astype(np.float32) * 0.1
     bias = np.array([0.5, -0.25], np.float32)
     y = np.empty((2, h, w), np.float32)
     packed = np.ascontiguousarray(wt.transpose(0, 2, 3, 1))
-    K.conv_few(x.ctypes.data, h, w, c, packed.ctypes.data, 7, 2, 3, bias.ctypes.data, y.ctypes.data)
-    xt = F.pad(torch.from_numpy(x).permute(2, 0, 1)[None], (3, 3, 3, 3), mode="reflect")
+    K.conv_few(x.ctypes.data, h, w, c, packed.ctypes.data, k, 2, p, bias.ctypes.data,
+               y.ctypes.data)  # fmt: skip
+    xt = F.pad(torch.from_numpy(x).permute(2, 0, 1)[None], (p, p, p, p), mode="reflect")
     want = F.conv2d(xt, torch.from_numpy(wt), torch.from_numpy(bias))[0].numpy()
     assert np.abs(y - want).max() <= 1e-4
 
