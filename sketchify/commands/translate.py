@@ -221,9 +221,9 @@ def _translate(args: argparse.Namespace) -> int:
     # releases the GIL), so no core idles while the main thread reads or writes files; the
     # image libraries' import (~0.2 s) overlaps loading T
     with ThreadPoolExecutor(1, thread_name_prefix="translate-io") as io:
-        io.submit(_import_image_io)
         if args.translator:  # the bundled one is small; a bad path: hash_ahead leaves it to T's load
-            io.submit(hash_ahead, args.translator)  # while torch imports: loading takes it
+            io.submit(hash_ahead, args.translator)  # while the main thread imports: loading takes it
+        io.submit(_import_image_io)
         translator = _load(args)
         out_dir = Path(args.out)
         out_dir.mkdir(parents=True, exist_ok=True)
