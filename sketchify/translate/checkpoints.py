@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import tempfile
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -39,9 +38,13 @@ from sketchify.translate.digest import file_sha256  # torch-free; re-exported
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import (
     GENERATORS,
-    RESNET_BLOCKS,
-    UNET_DOWNS,
     GeneratorConfig,
+)
+from sketchify.translate.layouts import (
+    _is_norm_stat,
+    _normalize_keys,
+    _to_dropout_layout,
+    infer_generator_config,
 )
 
 FORMAT_VERSION = "1"
@@ -231,8 +234,6 @@ def _one_line(err: BaseException) -> str:
 
 # ---------------------------------------------------------------------------- layouts
 
-_BLOCK_KEY = re.compile(r"^model\.(\d+)\.conv_block\.(\d+)\.(.+)$")
-
 
 def _from_state_dict(
     path: Path,
@@ -265,41 +266,6 @@ def _from_state_dict(
     )
 
 
-def _normalize_keys(state: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], str]:
-    """Strip ``module.``; move Dropout-layout ResNet block keys (.6/.7) to upstream's (.5/.6)."""
-    if state and all(k.startswith("module.") for k in state):
-        state = {k[len("module.") :]: v for k, v in state.items()}
-    second_conv = {
-        int(m.group(2)) for k, v in state.items() if (m := _BLOCK_KEY.match(k)) and v.dim() == 4
-    }
-    source = "pix2pix"
-    if 6 in second_conv and 5 not in second_conv:
-        renamed = {}
-        for key, value in state.items():
-            m = _BLOCK_KEY.match(key)
-            if m and int(m.group(2)) in (6, 7):
-                key = f"model.{m.group(1)}.conv_block.{int(m.group(2)) - 1}.{m.group(3)}"
-            renamed[key] = value
-        state = renamed
-        source = "photosketch"
-    return state, source
-
-
-def _to_dropout_layout(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Upstream no-dropout block keys -> the use_dropout=True module's (.5/.6 -> .6/.7)."""
-    out = {}
-    for key, value in state.items():
-        m = _BLOCK_KEY.match(key)
-        if m and int(m.group(2)) in (5, 6):
-            key = f"model.{m.group(1)}.conv_block.{int(m.group(2)) + 1}.{m.group(3)}"
-        out[key] = value
-    return out
-
-
-def _is_norm_stat(key: str) -> bool:
-    return key.endswith((".running_mean", ".running_var", ".num_batches_tracked"))
-
-
 def _fill_batches_tracked(state: Mapping[str, torch.Tensor], config: GeneratorConfig) -> dict:
     """Files from PyTorch < 0.4.1 have no ``num_batches_tracked``; it never affects outputs."""
     state = dict(state)
@@ -310,79 +276,6 @@ def _fill_batches_tracked(state: Mapping[str, torch.Tensor], config: GeneratorCo
             counter = key[: -len("running_mean")] + "num_batches_tracked"
             state.setdefault(counter, torch.tensor(0, dtype=torch.long))
     return state
-
-
-def infer_generator_config(state: Mapping[str, torch.Tensor], path: str | Path) -> GeneratorConfig:
-    """Architecture from keys and shapes: ResNet block count or U-Net depth, ngf, norm, channels."""
-    if "model.model.0.weight" in state:
-        return _infer_unet(state, path)
-    if "model.1.weight" in state:
-        return _infer_resnet(state, path)
-    first = next(iter(state), "<none>")
-    raise TranslatorError(
-        f"{path}: not a pix2pix ResNet or U-Net generator (first key {first!r}; "
-        "expected 'model.1.weight' or 'model.model.0.weight')"
-    )
-
-
-def _norm_from(state: Mapping[str, torch.Tensor], conv_prefix: str, norm_prefix: str) -> str:
-    if f"{conv_prefix}.bias" in state:
-        return "instance"  # pix2pix gives convs a bias only before InstanceNorm
-    if f"{norm_prefix}.running_mean" in state or f"{norm_prefix}.weight" in state:
-        return "batch"
-    return "none"
-
-
-def _infer_resnet(state: Mapping[str, torch.Tensor], path: str | Path) -> GeneratorConfig:
-    blocks = {int(m.group(1)) for k in state if (m := _BLOCK_KEY.match(k))}
-    by_count = {n: arch for arch, n in RESNET_BLOCKS.items()}
-    if len(blocks) not in by_count:
-        raise TranslatorError(
-            f"{path}: a ResNet generator with {len(blocks)} blocks; sketchify builds "
-            + " and ".join(f"{n} ({a})" for n, a in sorted(by_count.items()))
-        )
-    first = state["model.1.weight"]  # (ngf, input_nc, 7, 7)
-    last = max(
-        (int(k.split(".")[1]) for k in state if re.match(r"^model\.\d+\.weight$", k)), default=1
-    )
-    if first.dim() != 4:
-        raise TranslatorError(
-            f"{path}: 'model.1.weight' has shape {tuple(first.shape)}, not a conv"
-        )
-    return GeneratorConfig(
-        arch=by_count[len(blocks)],
-        ngf=int(first.shape[0]),
-        norm=_norm_from(state, "model.1", "model.2"),
-        input_nc=int(first.shape[1]),
-        output_nc=int(state[f"model.{last}.weight"].shape[0]),
-        use_dropout=False,
-    )
-
-
-def _infer_unet(state: Mapping[str, torch.Tensor], path: str | Path) -> GeneratorConfig:
-    prefix, depth = "model.model.1", 2
-    while any(k.startswith(f"{prefix}.model.3.model.") for k in state):
-        prefix, depth = f"{prefix}.model.3", depth + 1
-    by_depth = {n: arch for arch, n in UNET_DOWNS.items()}
-    if depth not in by_depth:
-        raise TranslatorError(
-            f"{path}: a U-Net generator with {depth} downsamplings; sketchify builds "
-            + " and ".join(f"{n} ({a})" for n, a in sorted(by_depth.items()))
-        )
-    first = state["model.model.0.weight"]  # (ngf, input_nc, 4, 4)
-    up = state.get("model.model.3.weight")  # ConvTranspose2d: (2 * ngf, output_nc, 4, 4)
-    if first.dim() != 4 or up is None or up.dim() != 4:
-        raise TranslatorError(
-            f"{path}: U-Net keys without the outer convs 'model.model.0/3.weight'"
-        )
-    return GeneratorConfig(
-        arch=by_depth[depth],
-        ngf=int(first.shape[0]),
-        norm=_norm_from(state, "model.model.1.model.1", "model.model.1.model.2"),
-        input_nc=int(first.shape[1]),
-        output_nc=int(up.shape[1]),
-        use_dropout=False,
-    )
 
 
 def _check_against(

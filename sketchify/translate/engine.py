@@ -39,13 +39,12 @@ from sketchify.translate.configs import (
     translatable,
 )
 from sketchify.translate.errors import TranslatorError
+from sketchify.translate.layouts import _is_norm_stat, _normalize_keys, infer_generator_config
 from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.resample import pass_order, resize_bicubic
 from sketchify.translate.toomcook import DEFAULT_TILE, matrices
 
-NATIVE_VERSION = 2
-"""Which native network ``kernels: native`` means in a sketch's provenance: 2, every layer on our
-kernels (1, before: the trunk only, oneDNN for the rest; they round differently)."""
+_BN_STATS = ("running_mean", "running_var", "num_batches_tracked")
 
 
 def _ptr(a: np.ndarray | None) -> int | None:
@@ -326,6 +325,7 @@ class ResnetEngine:
             raise TranslatorError(f"{where}: {refused}")
         self.config, self.k = config, k
         self._state, self._where = state, where
+        self.keys: set[str] = set()  # every key the generator has (read, or BN's statistics)
         ngf, nb = config.ngf, RESNET_BLOCKS[config.arch]
         drop = 1 if config.use_dropout else 0
         # pix2pix's layout: model.1 the 7x7 conv, .4 and .7 the stride-2 ones (norms after
@@ -363,6 +363,7 @@ class ResnetEngine:
     def _get(self, key: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
         if key not in self._state:
             raise TranslatorError(f"{self._where}: no tensor {key!r} for {self.config.arch}")
+        self.keys.add(key)
         a = np.asarray(self._state[key])
         if a.shape != shape or a.dtype.kind != "f":
             raise TranslatorError(
@@ -385,6 +386,7 @@ class ResnetEngine:
         eps = 1e-5  # BatchNorm2d's and InstanceNorm2d's default, as generators.py builds them
         if self.config.norm == "instance":  # pix2pix's InstanceNorm2d: affine=False
             return Norm(None, None, eps)
+        self.keys.update(f"{prefix}.{stat}" for stat in _BN_STATS)  # unused: train-mode BN
         return Norm(self._get(f"{prefix}.weight", (c,), np.float64),
                     self._get(f"{prefix}.bias", (c,), np.float64), eps)  # fmt: skip
 
@@ -571,10 +573,10 @@ class NativeTranslator:
         k = kernels(DEFAULT_TILE)
         if k is None or not path.is_file():
             return None
-        ckpt_state = _read_ours(path)
-        if ckpt_state is None:
+        read = _read_checkpoint(path)
+        if read is None:
             return None
-        ckpt, state = ckpt_state
+        ckpt, state = read
         if resize is not None:
             try:
                 ckpt = replace(ckpt, preprocess=replace(ckpt.preprocess, resize=resize))
@@ -586,6 +588,8 @@ class NativeTranslator:
             engine = ResnetEngine(state, ckpt.generator, k, str(path))
         except (TranslatorError, ValueError, KeyError, IndexError):
             return None  # weights that do not fit their header: Translator's load says how
+        if set(state) - engine.keys:
+            return None  # keys the generator does not have: Translator's load names them
         return cls(ckpt, engine, num_threads, batch_size)
 
     @property
@@ -621,28 +625,51 @@ class NativeTranslator:
         return list(self._pool.map(fn, items))
 
 
-def _read_ours(path: Path) -> tuple[_Checkpoint, dict[str, np.ndarray]] | None:
-    """Our safetensors checkpoint as numpy, or None for any other file (legacy .pth, bare
-    weights, another kind: ``Translator`` loads and words those)."""
+def _read_checkpoint(path: Path) -> tuple[_Checkpoint, dict[str, np.ndarray]] | None:
+    """A ResNet checkpoint as numpy: ours (safetensors with our header), bare safetensors
+    weights, or a PyTorch ``.pth`` state dict (PhotoSketch's, pix2pix's; ``pthfile.py``, no
+    torch); None for anything else or anything wrong (``Translator`` loads it and says what)."""
     from safetensors import SafetensorError, safe_open
 
     from sketchify.translate.configs import read_metadata
     from sketchify.translate.digest import file_sha256
+    from sketchify.translate.pthfile import PthError, read_state_dict
 
+    meta = read_metadata(path)
     try:
-        meta = read_metadata(path)
-    except (OSError, ValueError, TranslatorError):
+        if meta is not None or _is_safetensors(path):
+            with safe_open(str(path), framework="numpy") as fh:
+                tensors = {key: fh.get_tensor(key) for key in fh.keys()}  # noqa: SIM118
+            state = {k: v for k, v in tensors.items() if "/" not in k}
+        else:
+            obj = read_state_dict(path)
+            if isinstance(obj, Mapping) and isinstance(obj.get("state_dict"), Mapping):
+                obj = obj["state_dict"]
+            if not isinstance(obj, Mapping) or not obj:
+                return None
+            state = dict(obj)
+        if not all(isinstance(v, np.ndarray) for v in state.values()):
+            return None
+        if meta and meta.get("kind"):
+            if meta["kind"] != "translator":
+                return None
+            generator = GeneratorConfig.from_dict(json.loads(meta["generator"]))
+            preprocess = PreprocessConfig.from_dict(json.loads(meta.get("preprocess", "{}")))
+            training = json.loads(meta.get("training", "{}"))
+        else:  # a state dict: its architecture from its keys and shapes, as checkpoints.py
+            state, _source = _normalize_keys(state)
+            generator = infer_generator_config(state, path)
+            if generator.norm == "instance":
+                state = {k: v for k, v in state.items() if not _is_norm_stat(k)}
+            preprocess, training = PreprocessConfig(), {}
+    except (KeyError, ValueError, TypeError, OSError, TranslatorError, SafetensorError, PthError):
         return None
-    if not meta or meta.get("kind") != "translator":
-        return None
-    try:
-        generator = GeneratorConfig.from_dict(json.loads(meta["generator"]))
-        preprocess = PreprocessConfig.from_dict(json.loads(meta.get("preprocess", "{}")))
-        training = json.loads(meta.get("training", "{}"))
-        with safe_open(str(path), framework="numpy") as fh:
-            state = {key: fh.get_tensor(key) for key in fh.keys() if "/" not in key}  # noqa: SIM118
-    except (KeyError, ValueError, TypeError, OSError, TranslatorError, SafetensorError):
-        return None  # Translator's load says what is wrong with it
     ckpt = _Checkpoint(str(path), file_sha256(path), generator, preprocess, training)
     return ckpt, state
 
+
+def _is_safetensors(path: Path) -> bool:
+    """safetensors' layout (an 8-byte header length, then its JSON): ``checkpoints.py``'s test."""
+    with open(path, "rb") as fh:
+        head = fh.read(9)
+    return len(head) == 9 and head[8:9] == b"{"

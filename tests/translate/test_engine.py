@@ -173,10 +173,21 @@ def test_native_translator_leaves_what_it_cannot_run_to_translator(tmp_path, mon
         assert NativeTranslator.load(path, precision=precision) is None
     assert NativeTranslator.load(path, precision="fast", device="cuda") is None
     assert NativeTranslator.load(_saved(tmp_path, "none"), precision="fast") is None
-    legacy = tmp_path / "latest_net_G.pth"
     _, net = _net()
-    torch.save(net.state_dict(), legacy)
-    assert NativeTranslator.load(legacy, precision="fast") is None
+    extra = dict(net.state_dict(), **{"model.99.weight": torch.zeros(1)})  # not the generator's
+    torch.save(extra, tmp_path / "extra.pth")
+    assert NativeTranslator.load(tmp_path / "extra.pth", precision="fast") is None
+    with pytest.raises(TranslatorError, match="unexpected key"):
+        Translator.load(tmp_path / "extra.pth", precision="fast")
+
+    class Code:  # a pickle that would run code: refused here, and by torch.load(weights_only)
+        def __reduce__(self):
+            return (print, ("ran",))
+
+    torch.save({"model.1.weight": Code()}, tmp_path / "code.pth")
+    assert NativeTranslator.load(tmp_path / "code.pth", precision="fast") is None
+    with pytest.raises(TranslatorError, match=r"code\.pth"):
+        Translator.load(tmp_path / "code.pth", precision="fast")
     (tmp_path / "bad.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}")
     assert NativeTranslator.load(tmp_path / "bad.safetensors", precision="fast") is None
     # a header that does not describe its weights: Translator's load words the refusal
@@ -195,12 +206,18 @@ def test_native_translator_leaves_what_it_cannot_run_to_translator(tmp_path, mon
     assert NativeTranslator.load(path, precision="fast") is None
 
 
-def test_translate_command_runs_without_torch(tmp_path):
-    """``sketchify translate`` on our ResNet checkpoint with ``fast``: torch is never imported,
-    and the sketches are the ones Translator makes (same bits, provenance names the engine)."""
+@pytest.mark.parametrize("kind", ["safetensors", "legacy pth"])
+def test_translate_command_runs_without_torch(tmp_path, kind):
+    """``sketchify translate`` on a ResNet checkpoint (ours, or a torch 0.4-era ``.pth``) with
+    ``fast``: torch is never imported, and the sketches are the ones Translator makes (same
+    bits, provenance names the engine)."""
     import cv2
 
     path = _saved(tmp_path)
+    if kind != "safetensors":
+        _, net = _net()
+        path = tmp_path / "latest_net_G.pth"
+        torch.save(net.state_dict(), path, _use_new_zipfile_serialization=False)
     src = tmp_path / "in"
     src.mkdir()
     for i in range(3):
@@ -223,3 +240,27 @@ def test_translate_command_runs_without_torch(tmp_path):
     from sketchify.commands.translate import _png_text
 
     assert '"kernels":"engine"' in _png_text(out / "im0.png")
+
+
+@pytest.mark.parametrize("zipped", [True, False])
+def test_native_translator_reads_photosketch_pth_files(tmp_path, zipped):
+    """A PhotoSketch-layout state dict (its blocks' Dropout moves their second conv to .6/.7),
+    saved by torch in the zip format or the legacy one (torch 0.4-1.5, PhotoSketch's own file),
+    read without torch: the same sketches as Translator's torch.load path."""
+    import re
+
+    _, net = _net()
+    state = {}
+    for key, value in net.state_dict().items():
+        m = re.match(r"^(model\.\d+\.conv_block)\.([56])\.(.+)$", key)
+        state[f"{m.group(1)}.{int(m.group(2)) + 1}.{m.group(3)}" if m else key] = value
+    path = tmp_path / "latest_net_G.pth"
+    torch.save({"module." + k: v for k, v in state.items()}, path,
+               _use_new_zipfile_serialization=zipped)  # fmt: skip
+    lite = NativeTranslator.load(path, precision="fast", num_threads=2)
+    full = Translator.load(path, precision="fast", num_threads=2)
+    assert lite is not None and full.kernels == "engine"
+    images = [_image(40, 56), _image(33, 31, 2)]
+    got, want = lite.translate(images), full.translate(images)
+    assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
+    assert lite.config == full.config and lite.sha256 == full.sha256
