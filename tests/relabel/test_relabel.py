@@ -262,9 +262,15 @@ def test_kill_9_then_resume_is_byte_identical(
         if manifest.exists() and '"shard-00000' in manifest.read_text():
             break
         time.sleep(0.02)
+    family = descendants(proc.pid)  # the forkserver, its workers, the resource tracker
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    time.sleep(0.5)  # workers die with their parent (PR_SET_PDEATHSIG)
+    # the workers end with the main process (their parent is the forkserver: a pidfd watch),
+    # and the forkserver with them: nothing is left writing into OUT, or holding memory
+    deadline = time.monotonic() + 10
+    while (left := [p for p in family if _alive(p)]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not left, [cmdline(p)[:80] for p in left]
     listed = [e["name"] for e in read_manifest(killed)["shards"]]
     assert 1 <= len(listed) < 7, "kill landed outside the run; the test proved nothing"
     # Resumed with one worker: the bytes depend on neither the kill nor the worker count.
@@ -647,3 +653,12 @@ def test_peak_memory_does_not_follow_the_recording_length(tmp_path, tiny_transla
     size_mb = (tmp_path / "in320" / "long.mcap").stat().st_size / 1e6
     assert size_mb > 80
     assert peaks[1] - peaks[0] < 0.25 * size_mb, (peaks, size_mb)
+
+
+def _alive(pid: int) -> bool:
+    """Running, not a zombie awaiting its reaper."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

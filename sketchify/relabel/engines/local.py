@@ -3,8 +3,10 @@
 Workers come from a forkserver (``forkserver.py``: a fresh process that has imported torch and
 the worker module but run nothing, so each worker starts without paying for the imports again;
 the job starts it before it plans). Each worker loads T in its initializer, while the
-main process plans. Workers die with the main process (Linux ``PR_SET_PDEATHSIG``), so after a
-``kill -9`` no orphan is still writing into OUT when ``--resume`` starts.
+main process plans. Workers die with the main process (a pidfd of it watched by a thread in
+each: their parent is the forkserver; ``PR_SET_PDEATHSIG`` for spawned ones), and the forkserver
+with them, so after a ``kill -9`` no orphan is still writing into OUT when ``--resume`` starts,
+nor holding memory (before, the server and its workers stayed: ~650 MB a killed run).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import ctypes
 import logging
 import os
 import pickle
+import select
 import shutil
 import signal
 import sys
@@ -59,7 +62,7 @@ class LocalEngine:
         else:
             ctx = forkserver.context(spec is not None)
             self._pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                             initargs=(spec,))
+                                             initargs=(spec, os.getpid()))
             # One call per worker starts them all (the executor starts forkserver workers on
             # demand), so each loads T while this process plans and reads ahead; the first
             # answer says the workers run. From a thread: starting a forkserver worker waits
@@ -177,8 +180,8 @@ def _small(rec: RecordingPlan) -> bool:
         return False
 
 
-def _worker_init(spec: TranslatorSpec | None) -> None:
-    _die_with_parent()
+def _worker_init(spec: TranslatorSpec | None, main_pid: int = 0) -> None:
+    _die_with_parent(main_pid)
     # The main process owns Ctrl-C: it stops the pool and removes temp files.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if spec is not None:
@@ -189,8 +192,11 @@ def _worker_init(spec: TranslatorSpec | None) -> None:
             load_translator(spec)
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this worker when its parent dies."""
+def _die_with_parent(main_pid: int = 0) -> None:
+    """Ask Linux to SIGKILL this worker when its parent dies, and end it when the main process
+    does. Under the forkserver a worker's parent is the server, not the main process, and after
+    a ``kill -9`` of the main process the server and both workers stayed (measured), so a
+    daemon thread also waits on a pidfd of the main process (Linux >= 5.3) and exits with it."""
     if not sys.platform.startswith("linux"):
         return
     with contextlib.suppress(Exception):
@@ -199,3 +205,17 @@ def _die_with_parent() -> None:
         libc.prctl(pr_set_pdeathsig, signal.SIGKILL)
         if os.getppid() == 1:  # the parent died before prctl took effect
             os._exit(1)
+    if not main_pid or main_pid == os.getppid() or not hasattr(os, "pidfd_open"):
+        return  # a spawned worker: its parent is the main process, PR_SET_PDEATHSIG suffices
+    try:
+        fd = os.pidfd_open(main_pid)
+    except ProcessLookupError:
+        os._exit(1)  # the main process is gone already
+    except OSError:
+        return  # no pidfds here (an old kernel, a sandbox): the forkserver's own watch remains
+    threading.Thread(target=_exit_with, args=(fd,), name="main-watch", daemon=True).start()
+
+
+def _exit_with(pidfd: int) -> None:
+    select.select([pidfd], [], [])  # readable once the process has exited
+    os._exit(1)
