@@ -57,7 +57,11 @@ def _zeros(shape: tuple[int, ...]) -> np.ndarray:
     touching the ~470 MB of a resnet_9blocks' Winograd filters take 1.1 s against 0.19 s on
     plain pages (measured on this VM); a fresh mapping is zero already, no pass to fill it."""
     count = int(np.prod(shape))
-    buf = mmap.mmap(-1, max(4 * count, 1))
+    private = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0)
+    if private:  # private pages: a shared anonymous map faults through shmem, slower (perf)
+        buf = mmap.mmap(-1, max(4 * count, 1), flags=private)
+    else:
+        buf = mmap.mmap(-1, max(4 * count, 1))
     return np.frombuffer(buf, np.float32, count).reshape(shape)
 
 

@@ -32,25 +32,49 @@ R = 3  # filter size
 
 @lru_cache(maxsize=8)
 def matrices(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """1-D (A^T (m, n), G (n, r), B^T (n, n)) in float64 with y = A^T [(G g) * (B^T d)]."""
+    """1-D (A^T (m, n), G (n, r), B^T (n, n)) in float64 with y = A^T [(G g) * (B^T d)].
+
+    Built in exact rational arithmetic and rounded once: no LAPACK, whose OpenBLAS threads,
+    once started, spun beside the translator's own workers (1.3% of a run's CPU, measured)."""
     pts = POINTS[m]
     n = m + R - 1
-    at = np.zeros((m, n))
-    g = np.zeros((n, R))
+    at = [[Fraction(0)] * n for _ in range(m)]
+    g = [[Fraction(0)] * R for _ in range(n)]
     for j, p in enumerate(pts):
-        f = np.prod([float(p - q) for q in pts if q != p])
-        at[:, j] = [float(p**i) for i in range(m)]
-        g[j] = [float(p**k) / f for k in range(R)]
-    at[m - 1, n - 1] = 1.0  # the point at infinity: the leading coefficients
-    g[n - 1, R - 1] = 1.0
-    # B^T from the identity sum_j AT[i,j] G[j,k] BT[j,t] = [t == i + k] for every (i, k, t)
-    coef = np.einsum("ij,jk->ikj", at, g).reshape(m * R, n)  # rows (i, k), columns j
-    want = np.zeros((m * R, n))
-    for i in range(m):
+        f = Fraction(1)
+        for q in pts:
+            if q != p:
+                f *= p - q
+        for i in range(m):
+            at[i][j] = p**i
         for k in range(R):
-            want[i * R + k, i + k] = 1.0
-    bt = np.linalg.lstsq(coef, want, rcond=None)[0]  # (n, n): column t solves for BT[:, t]
-    bt = np.round(bt * 576) / 576  # the exact solution is rational with small denominators
-    if not np.allclose(coef @ bt, want, atol=1e-12):
+            g[j][k] = p**k / f
+    at[m - 1][n - 1] = Fraction(1)  # the point at infinity: the leading coefficients
+    g[n - 1][R - 1] = Fraction(1)
+    # B^T from the identity sum_j AT[i,j] G[j,k] BT[j,t] = [t == i + k] for every (i, k, t)
+    coef = [[at[i][j] * g[j][k] for j in range(n)] for i in range(m) for k in range(R)]
+    want = [[Fraction(int(t == i + k)) for t in range(n)] for i in range(m) for k in range(R)]
+    bt = _solve(coef, want, n)
+    if bt is None:
         raise ValueError(f"Winograd F({m},{R}) transform did not solve exactly")
-    return at, g, bt
+    return (np.array(at, dtype=np.float64), np.array(g, dtype=np.float64),
+            np.array(bt, dtype=np.float64))  # fmt: skip
+
+
+def _solve(a: list[list[Fraction]], b: list[list[Fraction]], n: int) -> list[list[Fraction]] | None:
+    """X (n x cols) with A X = B exactly for every row of the (rows x n) A, or None."""
+    rows = [ra[:] + rb[:] for ra, rb in zip(a, b, strict=True)]
+    for col in range(n):  # Gauss-Jordan over the rationals: row col gets column col's pivot
+        pick = next((i for i in range(col, len(rows)) if rows[i][col] != 0), None)
+        if pick is None:
+            return None
+        rows[col], rows[pick] = rows[pick], rows[col]
+        lead = rows[col][col]
+        rows[col] = [v / lead for v in rows[col]]
+        for i in range(len(rows)):
+            if i != col and rows[i][col] != 0:
+                factor = rows[i][col]
+                rows[i] = [v - factor * w for v, w in zip(rows[i], rows[col], strict=True)]
+    if any(any(v != 0 for v in row) for row in rows[n:]):
+        return None  # inconsistent: no exact solution
+    return [row[n:] for row in rows[:n]]
