@@ -6,6 +6,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from sketchify.cli import main
@@ -34,11 +35,12 @@ def scene(h: int, w: int, seed: int) -> np.ndarray:
     return img
 
 
-def tiny_translator_and_scenes(tmp_path, n: int):
-    """(a resnet_6blocks ngf 4 at 32 px saved as ours, a folder of n scenes f0.png, f1.png, ...)."""
+def tiny_translator_and_scenes(tmp_path, n: int, ngf: int = 4):
+    """(a resnet_6blocks at 32 px saved as ours, a folder of n scenes f0.png, f1.png, ...).
+    ngf 4 takes the torch path (channels off the native vectors), 16 the torch-free engine."""
     from sketchify.translate.checkpoints import PreprocessConfig, save_translator
 
-    cfg = GeneratorConfig("resnet_6blocks", 4, "batch", 3, 1)
+    cfg = GeneratorConfig("resnet_6blocks", ngf, "batch", 3, 1)
     torch.manual_seed(0)
     ckpt = tmp_path / "t.safetensors"
     save_translator(ckpt, build_generator(cfg), cfg, preprocess=PreprocessConfig(load_size=32))
@@ -162,12 +164,24 @@ def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path)
         assert sketch.shape == (30, 40) and sketch.dtype == np.uint8
 
 
-def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, capsys):
+def _kernels(ngf: int) -> str:
+    """What a fast run of the tiny translator names in its provenance on this machine."""
+    from sketchify.translate.engine import supports
+
+    k = native.kernels(8)
+    if k is None:
+        return "torch"
+    return "native" if supports(GeneratorConfig("resnet_6blocks", ngf, "batch", 3, 1), k) else "engine"
+
+
+@pytest.mark.parametrize("ngf", [4, 16])
+def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, capsys, ngf):
     """--resume skips a sketch only when its PNG text says this translator, precision and
-    preprocessing made it; the finished folder has the bytes of one uninterrupted run."""
+    preprocessing made it; the finished folder has the bytes of one uninterrupted run (on the
+    torch path and on the torch-free engine)."""
     from PIL import Image
 
-    ckpt, src = tiny_translator_and_scenes(tmp_path, 5)
+    ckpt, src = tiny_translator_and_scenes(tmp_path, 5, ngf)
     common = ["--translator", str(ckpt), "--threads", "1", "--batch-size", "2"]
 
     whole = tmp_path / "whole"
@@ -175,7 +189,7 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
     made = json.loads(Image.open(whole / "f0.png").text["sketchify"])
     assert made["precision"] in ("fast", "bf16")  # what auto resolved to, never "auto"
     assert made.get("kernels", "n/a") == ("n/a" if made["precision"] == "bf16" else
-                                          "native" if native.kernels(8) else "torch")  # fmt: skip
+                                          _kernels(ngf))  # fmt: skip
     assert made["translator_sha256"] == load_translator(ckpt).sha256
 
     out = tmp_path / "out"  # a run cut short: f0, f1 made; f2 by another precision; f3 torn
@@ -194,8 +208,9 @@ def test_resume_keeps_sketches_made_the_same_way_and_remakes_the_rest(tmp_path, 
         assert (out / f"f{i}.png").read_bytes() == (whole / f"f{i}.png").read_bytes(), i
 
 
-def test_resume_still_refuses_a_name_that_a_skipped_input_took(tmp_path, capsys):
-    ckpt, src = tiny_translator_and_scenes(tmp_path, 0)
+@pytest.mark.parametrize("ngf", [4, 16])
+def test_resume_still_refuses_a_name_that_a_skipped_input_took(tmp_path, capsys, ngf):
+    ckpt, src = tiny_translator_and_scenes(tmp_path, 0, ngf)
     cv2.imwrite(str(src / "a.jpg"), scene(30, 40, 1))  # both want out/a.png; a.jpg sorts first
     cv2.imwrite(str(src / "a.png"), scene(30, 40, 2))
     out = tmp_path / "out"
