@@ -264,3 +264,18 @@ def test_native_translator_reads_photosketch_pth_files(tmp_path, zipped):
     got, want = lite.translate(images), full.translate(images)
     assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
     assert lite.config == full.config and lite.sha256 == full.sha256
+
+
+def test_bare_safetensors_weights_are_read_as_a_state_dict(tmp_path):
+    """Weights someone converted themselves (no header): the architecture from the keys, as
+    Translator's load infers it, and the same sketches."""
+    from safetensors.numpy import save_file
+
+    _, net = _net()
+    path = tmp_path / "bare.safetensors"
+    save_file({k: v.numpy() for k, v in net.state_dict().items()}, str(path))
+    lite = NativeTranslator.load(path, precision="fast", num_threads=1)
+    full = Translator.load(path, precision="fast", num_threads=1)
+    assert lite is not None and lite.config == full.config
+    image = _image(36, 36)
+    assert np.array_equal(lite.translate([image])[0], full.translate([image])[0])
