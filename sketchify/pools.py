@@ -19,10 +19,19 @@ has exited is ``BrokenProcessPool`` within half a second, whatever the manager t
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask; the machine's count elsewhere)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def submit_all(pool: ProcessPoolExecutor, fn: Callable[..., Any], calls: Iterable[tuple]) -> list[Future]:

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import string
 import weakref
 from collections.abc import Callable, Iterator, Sequence
@@ -43,6 +42,7 @@ import numpy as np
 from sketchify.episodes.errors import RecordingError
 from sketchify.episodes.model import Episode, Frame, safe_id
 from sketchify.pipeline import Pipeline
+from sketchify.pools import usable_cores
 
 log = logging.getLogger("sketchify.episodes")
 T = TypeVar("T")
@@ -444,20 +444,13 @@ def _int_column(rows: Any, name: str) -> np.ndarray:
 # -- video frames -------------------------------------------------------------------------------
 
 
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 class VideoFrames:
     """Decoded frames of one video file, read forward; seeks only when an episode starts
     somewhere the decoder has not reached (or has passed)."""
 
     # FFmpeg's frame threads decode faster only with cores to spare: on fewer than 4 the JPEG
     # thread needs the other core, and frame threading only adds work (PyAV's default: slices).
-    THREAD_TYPE: str | None = "AUTO" if _usable_cores() >= 4 else None
+    THREAD_TYPE: str | None = "AUTO" if usable_cores() >= 4 else None
 
     def __init__(self, path: Path) -> None:
         import av

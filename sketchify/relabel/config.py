@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass, field
 
 from sketchify.pipeline import Pipeline
+from sketchify.pools import usable_cores
 from sketchify.relabel.errors import RelabelError
 from sketchify.translate.precisions import PRECISIONS
 
@@ -65,13 +65,6 @@ class RelabelConfig:
     @property
     def shard_size(self) -> int:
         return self.episodes_per_shard or self.pipeline.output.episodes_per_shard
-
-
-def usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 def worker_count(config: RelabelConfig) -> int:

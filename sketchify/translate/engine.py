@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import mmap
-import os
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from sketchify.pools import usable_cores
 from sketchify.translate.configs import (
     DEFAULT_CHECKPOINT,
     RESNET_BLOCKS,
@@ -343,7 +343,7 @@ class ResnetEngine:
         convs = [f"{pre}.{j}" for pre in pres for j in (1, 5 + drop)]
         weights = {c: self._conv(c, (dim, dim, 3, 3)) for c in convs}  # checked before any work
         # the filters (~0.2 s for a resnet_9blocks) on every core: ctypes lets go of the GIL
-        with ThreadPoolExecutor(min(_cores(), len(convs))) as pool:
+        with ThreadPoolExecutor(min(usable_cores(), len(convs))) as pool:
             made = dict(zip(convs, pool.map(lambda c: self._trunk_conv(*weights[c]), convs),
                             strict=True))  # fmt: skip
         blocks = [
@@ -517,13 +517,6 @@ def to_uint8(y: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------- the translator
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
 @dataclass(frozen=True)
 class _Checkpoint:
     """What ``sketchify translate`` needs of a checkpoint: its config and digest."""
@@ -556,7 +549,7 @@ class NativeTranslator:
     def __init__(self, checkpoint: _Checkpoint, engine: ResnetEngine, num_threads: int | None,
                  batch_size: int) -> None:  # fmt: skip
         self.checkpoint, self.engine = checkpoint, engine
-        self.threads = num_threads or _cores()
+        self.threads = num_threads or usable_cores()
         self.batch_size = batch_size
         self._pool: ThreadPoolExecutor | None = None
 

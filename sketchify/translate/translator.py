@@ -29,7 +29,6 @@ one image each, on one thread each (``_forward_each``).
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -40,6 +39,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from sketchify.pools import usable_cores as available_cores  # translate's name for it
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
 from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
 from sketchify.translate.engine import ResnetEngine, as_rgb, normalized, supports, to_uint8
@@ -68,13 +68,6 @@ def resolve_precision(precision: str, device: torch.device) -> str:
         return resolve_translator_precision(precision, str(device))
     except ValueError as err:
         raise TranslatorError(str(err)) from err
-
-
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 # ---------------------------------------------------------------------------- fused network
