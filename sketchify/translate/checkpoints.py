@@ -33,7 +33,12 @@ from typing import Any
 import torch
 from torch import nn
 
-from sketchify.translate.configs import PreprocessConfig  # torch-free; re-exported
+from sketchify.translate.configs import (  # torch-free; PreprocessConfig re-exported
+    PreprocessConfig,
+    is_safetensors,
+    parse_header,
+    translator_config,
+)
 from sketchify.translate.digest import file_sha256  # torch-free; re-exported
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import (
@@ -64,12 +69,7 @@ class TranslatorCheckpoint:
     source_format: str = "sketchify"  # "sketchify" | "photosketch" | "pix2pix"
 
     def config(self) -> dict[str, Any]:
-        return {
-            "kind": "translator",
-            "generator": self.generator.to_dict(),
-            "preprocess": asdict(self.preprocess),
-            "training": self.training,
-        }
+        return translator_config(self.generator, self.preprocess, self.training)
 
     def build(self, copy: bool = True) -> nn.Module:
         """The generator module with these weights (training layout: real BatchNorm2d).
@@ -159,10 +159,8 @@ def load_translator(
     path = Path(path)
     if not path.is_file():
         raise TranslatorError(f"{path}: no such checkpoint file")
-    with open(path, "rb") as fh:
-        head = fh.read(9)
     sha = file_sha256(path)
-    if len(head) == 9 and head[8:9] == b"{":
+    if is_safetensors(path):
         return _load_safetensors(path, sha, config)
     state = _torch_load(path)
     return _from_state_dict(path, sha, state, config, PreprocessConfig(), {}, {})
@@ -187,9 +185,7 @@ def _load_safetensors(path: Path, sha: str, config: GeneratorConfig | None) -> T
     if metadata["kind"] != "translator":
         raise TranslatorError(f"{path}: a {metadata['kind']!r} checkpoint, not a translator")
     try:
-        stored = GeneratorConfig.from_dict(json.loads(metadata["generator"]))
-        preprocess = PreprocessConfig.from_dict(json.loads(metadata.get("preprocess", "{}")))
-        training = json.loads(metadata.get("training", "{}"))
+        stored, preprocess, training = parse_header(metadata)
     except (KeyError, ValueError, TypeError) as err:
         raise TranslatorError(f"{path}: bad translator metadata ({_one_line(err)})") from err
     except TranslatorError as err:

@@ -145,6 +145,36 @@ def read_metadata(path: str | Path) -> dict[str, str] | None:
     return metadata if isinstance(metadata, dict) else None
 
 
+def is_safetensors(path: str | Path) -> bool:
+    """safetensors' layout: an 8-byte header length, then the header's JSON."""
+    with open(path, "rb") as fh:
+        head = fh.read(9)
+    return len(head) == 9 and head[8:9] == b"{"
+
+
+def parse_header(
+    metadata: Mapping[str, str],
+) -> tuple[GeneratorConfig, PreprocessConfig, dict[str, Any]]:
+    """(generator, preprocess, training) from one of our translators' safetensors metadata.
+    Raises KeyError, ValueError, TypeError or TranslatorError where it is not well formed."""
+    generator = GeneratorConfig.from_dict(json.loads(metadata["generator"]))
+    preprocess = PreprocessConfig.from_dict(json.loads(metadata.get("preprocess", "{}")))
+    training = json.loads(metadata.get("training", "{}"))
+    return generator, preprocess, training
+
+
+def translator_config(
+    generator: GeneratorConfig, preprocess: PreprocessConfig, training: Mapping[str, Any]
+) -> dict[str, Any]:
+    """A translator checkpoint's config, as outputs record it (``TranslatorCheckpoint.config``)."""
+    return {
+        "kind": "translator",
+        "generator": generator.to_dict(),
+        "preprocess": asdict(preprocess),
+        "training": training,
+    }
+
+
 def describe_checkpoint(path: str | Path) -> dict[str, Any] | None:
     """``TranslatorCheckpoint.config()`` of one of our checkpoints, from its header alone; None
     where only a full load can tell (legacy files, bare weights, bad metadata)."""
@@ -152,14 +182,6 @@ def describe_checkpoint(path: str | Path) -> dict[str, Any] | None:
     if not metadata or metadata.get("kind") != "translator":
         return None
     try:
-        generator = GeneratorConfig.from_dict(json.loads(metadata["generator"]))
-        preprocess = PreprocessConfig.from_dict(json.loads(metadata.get("preprocess", "{}")))
-        training = json.loads(metadata.get("training", "{}"))
+        return translator_config(*parse_header(metadata))
     except (KeyError, ValueError, TypeError, TranslatorError):
         return None
-    return {
-        "kind": "translator",
-        "generator": generator.to_dict(),
-        "preprocess": asdict(preprocess),
-        "training": training,
-    }

@@ -19,7 +19,6 @@ per-channel mean and biased variance, then BN's affine (eps from the checkpoint)
 
 from __future__ import annotations
 
-import json
 import mmap
 import threading
 from collections.abc import Mapping, Sequence
@@ -37,6 +36,7 @@ from sketchify.translate.configs import (
     GeneratorConfig,
     PreprocessConfig,
     translatable,
+    translator_config,
 )
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.layouts import _is_norm_stat, _normalize_keys, infer_generator_config
@@ -528,14 +528,7 @@ class _Checkpoint:
     training: dict[str, Any]
 
     def config(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
-        return {
-            "kind": "translator",
-            "generator": self.generator.to_dict(),
-            "preprocess": asdict(self.preprocess),
-            "training": self.training,
-        }
+        return translator_config(self.generator, self.preprocess, self.training)
 
 
 class NativeTranslator:
@@ -628,13 +621,13 @@ def _read_checkpoint(path: Path) -> tuple[_Checkpoint, dict[str, np.ndarray]] | 
     torch); None for anything else or anything wrong (``Translator`` loads it and says what)."""
     from safetensors import SafetensorError, safe_open
 
-    from sketchify.translate.configs import read_metadata
+    from sketchify.translate.configs import is_safetensors, parse_header, read_metadata
     from sketchify.translate.digest import file_sha256
     from sketchify.translate.pthfile import PthError, read_state_dict
 
     meta = read_metadata(path)
     try:
-        if meta is not None or _is_safetensors(path):
+        if meta is not None or is_safetensors(path):
             with safe_open(str(path), framework="numpy") as fh:
                 tensors = {key: fh.get_tensor(key) for key in fh.keys()}  # noqa: SIM118
             state = {k: v for k, v in tensors.items() if "/" not in k}
@@ -650,9 +643,7 @@ def _read_checkpoint(path: Path) -> tuple[_Checkpoint, dict[str, np.ndarray]] | 
         if meta and meta.get("kind"):
             if meta["kind"] != "translator":
                 return None
-            generator = GeneratorConfig.from_dict(json.loads(meta["generator"]))
-            preprocess = PreprocessConfig.from_dict(json.loads(meta.get("preprocess", "{}")))
-            training = json.loads(meta.get("training", "{}"))
+            generator, preprocess, training = parse_header(meta)
         else:  # a state dict: its architecture from its keys and shapes, as checkpoints.py
             state, _source = _normalize_keys(state)
             generator = infer_generator_config(state, path)
@@ -663,10 +654,3 @@ def _read_checkpoint(path: Path) -> tuple[_Checkpoint, dict[str, np.ndarray]] | 
         return None
     ckpt = _Checkpoint(str(path), file_sha256(path), generator, preprocess, training)
     return ckpt, state
-
-
-def _is_safetensors(path: Path) -> bool:
-    """safetensors' layout (an 8-byte header length, then its JSON): ``checkpoints.py``'s test."""
-    with open(path, "rb") as fh:
-        head = fh.read(9)
-    return len(head) == 9 and head[8:9] == b"{"
