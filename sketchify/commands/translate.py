@@ -274,26 +274,14 @@ def _load(args: argparse.Namespace):
     same bits, ~1 s less start-up), else ``Translator``."""
     from sketchify.translate.engine import NativeTranslator
 
-    lite = NativeTranslator.load(
-        args.translator,
-        precision=args.precision,
-        device=args.device,
-        batch_size=args.batch_size,
-        num_threads=args.threads,
-        resize=args.resize,
-    )
+    how = {"precision": args.precision, "device": args.device, "batch_size": args.batch_size,
+           "num_threads": args.threads, "resize": args.resize}  # fmt: skip
+    lite = NativeTranslator.load(args.translator, **how)
     if lite is not None:
         return lite
     from sketchify.translate.translator import Translator
 
-    return Translator.load(
-        args.translator,
-        precision=args.precision,
-        device=args.device,
-        batch_size=args.batch_size,
-        num_threads=args.threads,
-        resize=args.resize,
-    )
+    return Translator.load(args.translator, **how)
 
 
 def _import_image_io() -> None:

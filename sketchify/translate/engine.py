@@ -10,18 +10,19 @@ and transposed convs, reflected ones for the trunk), one image on one thread, ea
 its own buffers, kept for the next image of that size.
 
 Why no torch: its import is ~1 s, a tenth of a 64-image ``sketchify translate``, and with it
-gone the command starts in ~0.2 s (``NativeTranslator``). ``Translator`` runs the same
+gone the command starts in ~0.45 s (``NativeTranslator``; measured). ``Translator`` runs the same
 ``ResnetEngine`` for ``fast`` on CPU, so both give the same bits.
 
 PhotoSketch semantics as ``translator.py`` states them: each norm is the image's own
-per-channel mean and biased variance, then BN's affine (eps from the checkpoint).
+per-channel mean and biased variance, then BN's affine (eps 1e-5, as ``generators.py`` builds
+its norms).
 """
 
 from __future__ import annotations
 
 import mmap
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -39,16 +40,28 @@ from sketchify.translate.configs import (
     translator_config,
 )
 from sketchify.translate.errors import TranslatorError
-from sketchify.translate.layouts import _is_norm_stat, _normalize_keys, infer_generator_config
+from sketchify.translate.layouts import (
+    NORM_STATS,
+    _is_norm_stat,
+    _normalize_keys,
+    infer_generator_config,
+)
 from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.resample import pass_order, resize_bicubic
 from sketchify.translate.toomcook import DEFAULT_TILE, matrices
 
-_BN_STATS = ("running_mean", "running_var", "num_batches_tracked")
-
 
 def _ptr(a: np.ndarray | None) -> int | None:
     return None if a is None else a.ctypes.data
+
+
+def per_thread(local: threading.local, key: Any, make: Callable[[], Any]) -> Any:
+    """``make()``, kept in ``local`` for the calling thread while ``key`` (the map's size) stays
+    the same: work buffers reused image after image, never shared between worker threads."""
+    cached = getattr(local, "kept", None)
+    if cached is None or cached[0] != key:
+        local.kept = cached = (key, make())
+    return cached[1]
 
 
 def _zeros(shape: tuple[int, ...]) -> np.ndarray:
@@ -281,19 +294,14 @@ class Trunk:
         """This thread's work buffers for an (h, w, c) map, kept for the next image of that size
         (fresh ones are ~26 MB of new pages per image at 256 channels, each faulted in and
         zeroed by the kernel: reusing them is ~1% less time per image, measured)."""
-        key = (h, w, c, t)
-        cached = getattr(self._local, "buffers", None)
-        if cached is None or cached[0] != key:
-            n = self.k.n
-            made = (
-                _zeros((h + 2, w + 2, c)),  # q: conv 1's raw output, padded
-                _zeros((h, w, c)),  # z: conv 2's raw output
-                # tile-major (T, n*n, C): the kernels read and write a tile's points as a block
-                _zeros((t, n * n, c)),  # v: the transformed tiles
-                _zeros((t, n * n, c)),  # prod: the GEMMs' products
-            )
-            self._local.buffers = cached = (key, made)
-        return cached[1]
+        n = self.k.n
+        return per_thread(self._local, (h, w, c, t), lambda: (
+            _zeros((h + 2, w + 2, c)),  # q: conv 1's raw output, padded
+            _zeros((h, w, c)),  # z: conv 2's raw output
+            # tile-major (T, n*n, C): the kernels read and write a tile's points as a block
+            _zeros((t, n * n, c)),  # v: the transformed tiles
+            _zeros((t, n * n, c)),  # prod: the GEMMs' products
+        ))  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- the network
@@ -390,7 +398,7 @@ class ResnetEngine:
         eps = 1e-5  # BatchNorm2d's and InstanceNorm2d's default, as generators.py builds them
         if self.config.norm == "instance":  # pix2pix's InstanceNorm2d: affine=False
             return Norm(None, None, eps)
-        self.keys.update(f"{prefix}.{stat}" for stat in _BN_STATS)  # unused: train-mode BN
+        self.keys.update(f"{prefix}.{stat}" for stat in NORM_STATS)  # unused: train-mode BN
         return Norm(self._get(f"{prefix}.weight", (c,), np.float64),
                     self._get(f"{prefix}.bias", (c,), np.float64), eps)  # fmt: skip
 
@@ -462,22 +470,16 @@ class ResnetEngine:
     def _buffers(self, s_h: int, s_w: int) -> dict[str, np.ndarray]:
         """This thread's maps for an (s_h, s_w) input, their borders zero (and kept so: only
         interiors are written, but p's, which the trunk reflects and ``forward`` zeroes)."""
-        key = (s_h, s_w)
-        cached = getattr(self._local, "buffers", None)
-        if cached is not None and cached[0] == key:
-            return cached[1]
         ngf = self.config.ngf
         h1, w1 = (s_h - 1) // 2 + 1, (s_w - 1) // 2 + 1
         h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
-        made = {
+        return per_thread(self._local, (s_h, s_w), lambda: {
             "a": _zeros((s_h + 2, s_w + 2, ngf)),  # 7x7 out, zero border
             "d": _zeros((h1 + 2, w1 + 2, 2 * ngf)),  # stride-2 out, zero border
             "p": _zeros((h2 + 2, w2 + 2, 4 * ngf)),  # the trunk's map, padded
             "e": _zeros((2 * h2 + 1, 2 * w2 + 1, 2 * ngf)),  # up 1, zero below and right
             "f": _zeros((4 * h2, 4 * w2, ngf)),  # up 2
-        }
-        self._local.buffers = (key, made)
-        return made
+        })  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- images
@@ -572,12 +574,12 @@ class NativeTranslator:
                 ckpt = replace(ckpt, preprocess=replace(ckpt.preprocess, resize=resize))
             except TranslatorError:
                 return None  # Translator words the error
-        if supports(ckpt.generator, k) or translatable(ckpt.generator, ckpt.preprocess.load_size):
+        if translatable(ckpt.generator, ckpt.preprocess.load_size):
             return None
         try:
             engine = ResnetEngine(state, ckpt.generator, k, str(path))
         except (TranslatorError, ValueError, KeyError, IndexError):
-            return None  # weights that do not fit their header: Translator's load says how
+            return None  # a generator it does not run (supports), or weights off their header
         if set(state) - engine.keys:
             return None  # keys the generator does not have: Translator's load names them
         return cls(ckpt, engine, num_threads, batch_size)

@@ -28,30 +28,33 @@ def _normalize_keys(state: dict[str, Any]) -> tuple[dict[str, Any], str]:
     }
     source = "pix2pix"
     if 6 in second_conv and 5 not in second_conv:
-        renamed = {}
-        for key, value in state.items():
-            m = _BLOCK_KEY.match(key)
-            if m and int(m.group(2)) in (6, 7):
-                key = f"model.{m.group(1)}.conv_block.{int(m.group(2)) - 1}.{m.group(3)}"
-            renamed[key] = value
-        state = renamed
+        state = _shift_blocks(state, (6, 7), -1)
         source = "photosketch"
     return state, source
 
 
 def _to_dropout_layout(state: dict[str, Any]) -> dict[str, Any]:
     """Upstream no-dropout block keys -> the use_dropout=True module's (.5/.6 -> .6/.7)."""
+    return _shift_blocks(state, (5, 6), +1)
+
+
+def _shift_blocks(state: dict[str, Any], layers: tuple[int, ...], by: int) -> dict[str, Any]:
+    """ResNet block keys ``model.N.conv_block.L.*`` with L in ``layers`` moved to L + by."""
     out = {}
     for key, value in state.items():
         m = _BLOCK_KEY.match(key)
-        if m and int(m.group(2)) in (5, 6):
-            key = f"model.{m.group(1)}.conv_block.{int(m.group(2)) + 1}.{m.group(3)}"
+        if m and int(m.group(2)) in layers:
+            key = f"model.{m.group(1)}.conv_block.{int(m.group(2)) + by}.{m.group(3)}"
         out[key] = value
     return out
 
 
+NORM_STATS = ("running_mean", "running_var", "num_batches_tracked")
+"""BatchNorm's buffers: in a state dict, never used by train-mode inference."""
+
+
 def _is_norm_stat(key: str) -> bool:
-    return key.endswith((".running_mean", ".running_var", ".num_batches_tracked"))
+    return key.endswith(tuple("." + stat for stat in NORM_STATS))
 
 
 def infer_generator_config(state: Mapping[str, Any], path: str | Path) -> GeneratorConfig:

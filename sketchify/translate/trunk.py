@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sketchify.translate.engine import Norm, Trunk, TrunkBlock, TrunkConv
+from sketchify.translate.engine import Norm, Trunk, TrunkBlock, TrunkConv, per_thread
 from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.native import Kernels
 from sketchify.translate.toomcook import DEFAULT_TILE
@@ -113,10 +113,7 @@ class FusedResnetTrunk:
         return y.permute(0, 3, 1, 2)  # (1, C, H, W) with channels-last strides
 
     def _padded(self, h: int, w: int, c: int) -> np.ndarray:
-        cached = getattr(self._local, "p", None)
-        if cached is None or cached.shape != (h + 2, w + 2, c):
-            self._local.p = cached = np.empty((h + 2, w + 2, c), np.float32)
-        return cached
+        return per_thread(self._local, (h, w, c), lambda: np.empty((h + 2, w + 2, c), np.float32))
 
 
 class NativeNorm:
