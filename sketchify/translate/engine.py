@@ -516,6 +516,13 @@ def to_uint8(y: np.ndarray) -> np.ndarray:
     return y.astype(np.uint8)
 
 
+def sketch(engine: ResnetEngine, rgb: np.ndarray, size: int, order: str) -> np.ndarray:
+    """One RGB image -> its uint8 sketch at the image's size, PhotoSketch's pipeline: resize to
+    size x size, normalize, the generator's channel 0, uint8, resize back (both translators)."""
+    y = engine.forward(normalized(resize_bicubic(rgb, size, size, order)))[0]
+    return resize_bicubic(to_uint8(y), rgb.shape[1], rgb.shape[0], order)
+
+
 # ---------------------------------------------------------------------------- the translator
 
 
@@ -604,10 +611,7 @@ class NativeTranslator:
         return self._map(self._one, rgb)
 
     def _one(self, rgb: np.ndarray) -> np.ndarray:
-        size, order = self.load_size, pass_order(self.checkpoint.preprocess.resize)
-        x = normalized(resize_bicubic(rgb, size, size, order))
-        y = self.engine.forward(x)[0]
-        return resize_bicubic(to_uint8(y), rgb.shape[1], rgb.shape[0], order)
+        return sketch(self.engine, rgb, self.load_size, pass_order(self.checkpoint.preprocess.resize))
 
     def _map(self, fn, items: Sequence[Any]) -> list[Any]:
         if self.threads == 1 or len(items) < 2:

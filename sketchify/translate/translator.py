@@ -42,7 +42,14 @@ from torch.nn import functional as F
 from sketchify.pools import usable_cores as available_cores  # translate's name for it
 from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
 from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
-from sketchify.translate.engine import ResnetEngine, as_rgb, normalized, supports, to_uint8
+from sketchify.translate.engine import (
+    ResnetEngine,
+    as_rgb,
+    normalized,
+    sketch,
+    supports,
+    to_uint8,
+)
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
 from sketchify.translate.native import Kernels, kernels
@@ -388,8 +395,10 @@ class Translator:
         return out
 
     def _translate_batch(self, images: Sequence[np.ndarray], offset: int) -> list[np.ndarray]:
-        rgb = [_as_rgb(img, offset + i) for i, img in enumerate(images)]
+        rgb = [as_rgb(img, offset + i) for i, img in enumerate(images)]
         size, order = self.load_size, pass_order(self.checkpoint.preprocess.resize)
+        if self._engine is not None:  # each image through in one go on a worker (engine.py)
+            return self._map(lambda img: sketch(self._engine, img, size, order), rgb)
         # (B, S, S, 3) uint8; resizes are integer-exact, so running them on the cores is free
         batch = np.stack(self._map(lambda img: resize_bicubic(img, size, size, order), rgb))
         sketches = self.forward_uint8(batch)  # (B, S, S) uint8
@@ -455,6 +464,3 @@ class Translator:
         if not _channels_last(self.dtype, self.precision == "fast"):
             x = x.contiguous()  # NCHW throughout (see _compile)
         return _run(self._steps, x)
-
-
-_as_rgb = as_rgb  # the one definition, torch-free, in engine.py
