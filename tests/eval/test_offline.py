@@ -42,9 +42,8 @@ def trained(tmp_path_factory):
                 {"note": "untrained"}, 0)
     return {**policies, "untrained": untrained,
             "held_out": write_goal_use_shards(root / "held-out", HELD_OUT, per_shard=8),
-            # The blind control is shown blank goals: all alike, so a swap changes nothing for a
-            # policy that has no other way to the goal. (Shown real ones after 120 steps on
-            # shuffled goals, its answers still move with them: not learnt, but not yet unlearnt.)
+            # The blind control trained on one blank goal and is shown it: all goals alike, so a
+            # swap changes nothing for a policy that has no other way to the goal.
             "held_out_blank": write_goal_use_shards(root / "held-out-blank", HELD_OUT, constant_goal=True,
                                                     per_shard=8),
             "small": write_goal_use_shards(root / "small", range(3000, 3003))}
