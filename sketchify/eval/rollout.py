@@ -3,7 +3,8 @@ signals terminate (mode >= 0.5; that step's action is not applied, as in the rec
 step limit, then a short settle and the metrics.
 
 Frames: frame 0 is the start, frame k the state after k actions; the last frame (index
-``steps``) is taken after the settle, where success is judged.
+``steps``) is taken after the settle, where success is judged. The best-aligned frame is the
+lowest RMSE among the frames where the tracked objects rest released (``metrics.at_rest``).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ class Rollout:
     frames: dict[int, np.ndarray] = field(default_factory=dict)  # frame index -> uint8 (H, W, 3)
     pixels: list[np.ndarray] = field(default_factory=list)  # (N, 2) tracked pixels per frame
     goal_pixels: np.ndarray | None = None  # (N, 2)
+    rest: list[bool] = field(default_factory=list)  # per frame: the tracked points rest released
+    trace: list[float] = field(default_factory=list)  # per frame: RMSE px to the goal
 
 
 def step_limit(expert_steps: int, max_steps: int) -> int:
@@ -75,6 +78,7 @@ def run_episode(scenario: Any, agent: Agent, goal: np.ndarray | str, limit: int,
         steps = 0
         for t in range(limit):
             out.pixels.append(world.project(m.positions_now(world, tracked)))
+            out.rest.append(m.at_rest(world, tracked))
             obs = None
             if agent.needs_observation:
                 obs = out.frames[t] = world.render()[0]
@@ -94,15 +98,16 @@ def run_episode(scenario: Any, agent: Agent, goal: np.ndarray | str, limit: int,
         _finish(out, world, tracked, keep_frames, steps)
         if keep_frames and not agent.needs_observation:
             states[steps:] = [capture_state(world)]
-        trace = [m.rmse_px(px, goal_px) for px in out.pixels]
-        best = int(np.argmin(trace))
+        trace = out.trace = [m.rmse_px(px, goal_px) for px in out.pixels]
+        best = m.best_frame(trace, out.rest)
         moved = m.most_moved(scenario.initial, world)
         targets = {(t.kind, t.key) for t in tracked}
         out.metrics = {
             "success": bool(success(scenario.scene, world)),
             "rmse_px": m.r4(trace[best]), "final_rmse_px": m.r4(trace[-1]), "best_frame": best,
+            "rest_frames": int(sum(out.rest)),
             "excessive_retry": bool(grasps > m.EXPERT_GRASPS[scenario.skill]
-                                    or m.came_back(trace, scenario.image_size)),
+                                    or m.came_back(trace, scenario.image_size, out.rest)),
             "right_object": moved is not None and moved in targets,
             "steps": steps, "grasps": int(grasps), "step_limit": limit,
             "tracked": [f"{t.kind}:{_name(world, t)}" for t in tracked],
@@ -117,6 +122,7 @@ def run_episode(scenario: Any, agent: Agent, goal: np.ndarray | str, limit: int,
 def _finish(out: Rollout, world: Any, tracked: list, keep_frames: bool, steps: int) -> None:
     """The settled last frame replaces (or adds) frame ``steps``."""
     out.pixels[steps:] = [world.project(m.positions_now(world, tracked))]
+    out.rest[steps:] = [m.at_rest(world, tracked)]
     if keep_frames:
         out.frames[steps] = world.render()[0]
 
