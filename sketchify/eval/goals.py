@@ -6,7 +6,8 @@
 - ``freehand``: a style never used in training, drawn from the goal frame's ground-truth
   segmentation (``sim.sketches.draw_sketch``) with wobbly strokes, left-out details, a
   perspective jitter, then a scale jitter of the whole drawing and gaps erased from the strokes,
-  every draw seeded from (seed, scenario id).
+  every draw seeded from (seed, scenario id). Drawn from the state the goal image shows: for
+  H3 (``distractors_after``) without the distractors added after the goal was made.
 - ``language``: the scenario's instruction.
 - ``dir``: ``DIR/sketches/<scenario id>_NN.png`` as ``sketchify annotate`` writes them (the
   lowest NN), resized to the frame size.
@@ -72,23 +73,46 @@ def annotated_sketch(goal_dir: Path, scenario_id: str, size: int) -> np.ndarray:
     return image
 
 
-def freehand_sketch(scenario: Any, seed: int) -> np.ndarray:
-    """uint8 (H, W, 3): the goal frame drawn as a hurried person would (see the module doc)."""
+def goal_scene(scenario: Any) -> tuple[Any, Any]:
+    """(scene, goal state) the goal image was made from. H3's ``distractors_after`` adds its
+    distractors to the start scene after the goal was made, and its goal state carries them
+    (standing still); the goal image, line, colour and Sobel goals show none of them, so neither
+    may the free-hand sketch: the distractors (the last placements) are dropped here."""
+    from dataclasses import replace
+
+    sc, goal = scenario.scene, scenario.goal
+    if scenario.variant != "distractors_after" or not sc.distractors:
+        return sc, goal
+    k = sc.distractors
+    return (replace(sc, placements=sc.placements[:-k], distractors=0),
+            replace(goal, objects=goal.objects[:-k]))
+
+
+def render_goal(scenario: Any) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+    """The goal state re-rendered (the scenario keeps only the RGB frame): (rgb, segmentation,
+    scene parts, robot parts) for ``sim.sketches.draw_sketch``."""
     from sketchify.sim.scenarios import restore_state
     from sketchify.sim.scene import build_world
-    from sketchify.sim.sketches import SketchStyle, draw_sketch, scene_parts
+    from sketchify.sim.sketches import scene_parts
 
-    style = SketchStyle("freehand", width=2.5, wobble=3.0, simplify=0.015, omit=0.4, jitter=0.04)
-    # Re-render the goal state for its segmentation (the scenario keeps only the RGB frame).
-    world = build_world(scenario.scene, scenario.image_size)
+    scene, goal = goal_scene(scenario)
+    world = build_world(scene, scenario.image_size)
     try:
-        restore_state(world, scenario.goal)
+        restore_state(world, goal)
         rgb, seg = world.render(segmentation=True)
-        sc = scenario.scene
-        task = {world.objects[i].uid for i in (sc.target, sc.reference) if i is not None}
+        task = {world.objects[i].uid for i in (scene.target, scene.reference) if i is not None}
         parts, robot = scene_parts(world, task)
     finally:
         world.close()
+    return rgb, seg, parts, robot
+
+
+def freehand_sketch(scenario: Any, seed: int) -> np.ndarray:
+    """uint8 (H, W, 3): the goal frame drawn as a hurried person would (see the module doc)."""
+    from sketchify.sim.sketches import SketchStyle, draw_sketch
+
+    style = SketchStyle("freehand", width=2.5, wobble=3.0, simplify=0.015, omit=0.4, jitter=0.04)
+    rgb, seg, parts, robot = render_goal(scenario)
     rng = style_rng(seed, scenario.id, "freehand")
     gray = draw_sketch(rgb, seg, parts, robot, style, rng)
     gray = _scale_jitter(gray, rng)

@@ -56,3 +56,22 @@ def test_sketch_folder_by_scenario_name(scenario, tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "sketches" / f"{scenario.id}_01.png"), drawn)
     got = make_goal("dir", scenario, 0, _no_translator, tmp_path)
     assert got.shape == (64, 64, 3) and (got < 128).any()
+
+
+def test_h3_freehand_is_drawn_without_the_distractors() -> None:
+    """The free-hand goal of H3 comes from the pre-distractor goal state, as the goal image does."""
+    from sketchify.eval.goals import freehand_sketch, render_goal
+    from sketchify.sim.scenarios import make_scenario, restore_state
+    from sketchify.sim.scene import build_world
+
+    sc = make_scenario("move_near", "distractors_after", 0, 64, styles=())
+    assert sc.scene.distractors >= 5
+    rgb, seg, _, _ = render_goal(sc)
+    with build_world(sc.scene, 64) as world:  # what it was drawn from before: the crowded goal
+        restore_state(world, sc.goal)
+        crowded, crowded_seg = world.render(segmentation=True)
+    shown = np.abs(rgb.astype(int) - sc.goal_image).mean()
+    assert shown < 0.5 * np.abs(crowded.astype(int) - sc.goal_image).mean()
+    assert len(np.unique(seg)) < len(np.unique(crowded_seg))  # fewer bodies in view
+    sketch = freehand_sketch(sc, 0)
+    assert sketch.shape == (64, 64, 3) and (sketch < 128).any()
