@@ -25,13 +25,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the policy's goal modality")
     p.add_argument("--translator", default=None, metavar="CKPT",
                    help="translator T for line and colour sketches (default: the bundled one)")
-    p.add_argument("--baseline-policy", default=None, metavar="CKPT",
-                   help="second checkpoint to compare (H3: an image policy, H4: a language policy)")
+    p.add_argument("--baseline-policy", nargs="+", default=[], metavar="CKPT",
+                   help="more checkpoints on the same scenarios (H3: an image policy, H4: a "
+                        "language policy; H1 runs them all)")
     p.add_argument("--no-baselines", action="store_true",
                    help="with a checkpoint, do not also run expert, noop and random")
     p.add_argument("--workers", type=int, default=1, help="worker processes (results do not depend on it)")
-    p.add_argument("--seed", type=int, default=0, help="first scenario seed; seeds every random draw")
-    p.add_argument("--image-size", type=int, default=128, help="camera frame side in pixels (default 128)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="first scenario seed (>= 0: negative ones reach sim record's training "
+                        "scenes); seeds every random draw")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="camera frame side in pixels (default: the size the checkpoint was "
+                        "trained on, else 128)")
     p.add_argument("--max-steps", type=int, default=0,
                    help="step limit per episode (0: max(2 x the expert's steps, 40), at most 100)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker (part of the result)")
@@ -93,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     skills = _csv(args.skills)
     cfg = EvalConfig(
         policy=args.policy, suites=_suites(args.suite), skills=skills, episodes=args.episodes,
-        goal_style=args.goal_style, translator=args.translator, baseline_policy=args.baseline_policy,
+        goal_style=args.goal_style, translator=args.translator,
+        baseline_policies=tuple(args.baseline_policy),
         baselines=not args.no_baselines, seed=args.seed, image_size=args.image_size,
         max_steps=args.max_steps, threads=args.threads, strips=not args.no_strips, workers=args.workers,
     )

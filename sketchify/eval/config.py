@@ -30,6 +30,8 @@ ACCEPTS = {
     "language": ("language",),
 }
 DEFAULT_STYLE = {"sketch": "line", "image": "image", "language": "language"}
+DEFAULT_IMAGE_SIZE = 128  # frames of a checkpoint that does not say its shards' size, and of baselines
+MAX_EPISODES = 100_000  # scenario seeds per cell; H4's tiers are this far apart (suites.TIER_SEEDS)
 
 
 @dataclass(frozen=True)
@@ -54,10 +56,14 @@ class EvalConfig:
     episodes: int = 5  # scenarios per (suite, skill, variant); the paper used 15
     goal_style: str | None = None  # None: the policy modality's default; a path: a sketch folder
     translator: str | None = None  # None: the bundled default T
-    baseline_policy: str | None = None  # the second checkpoint of H3 / H4's comparisons
+    # Further checkpoints run on the same scenarios: H3 pairs a sketch with an image policy, H4 a
+    # sketch with a language policy, H1 runs them all.
+    baseline_policies: tuple[str, ...] = ()
     baselines: bool = True  # run expert, noop and random next to a checkpoint
     seed: int = 0  # first scenario seed; also seeds random, freehand and the bootstrap
-    image_size: int = 128  # camera frames (what the policy is fed; RMSE is in these pixels)
+    # Camera frames (what the policy is fed; RMSE is in these pixels). None: the frame size the
+    # checkpoints were trained on (evaluate.prepare resolves it before anything runs).
+    image_size: int | None = None
     max_steps: int = 0  # 0: max(2 x expert steps, 40), at most the simulator's MAX_STEPS
     threads: int = 1  # torch threads per worker (part of the identity: float reduction order)
     strips: bool = True  # write a rollout strip PNG per episode
@@ -69,9 +75,10 @@ class EvalConfig:
                 raise UsageError(f"--suite {s!r}: choose from {', '.join(SUITES)} or all")
         if not self.suites:
             raise UsageError("--suite: no suite given")
-        if self.episodes < 1:
-            raise UsageError(f"--episodes {self.episodes}: must be >= 1")
-        if not 32 <= self.image_size <= 512:
+        if not 1 <= self.episodes <= MAX_EPISODES:
+            raise UsageError(f"--episodes {self.episodes}: must be 1..{MAX_EPISODES}")
+        check_seed(self.seed)
+        if self.image_size is not None and not 32 <= self.image_size <= 512:
             raise UsageError(f"--image-size {self.image_size}: must be 32..512")
         if self.max_steps < 0:
             raise UsageError(f"--max-steps {self.max_steps}: must be >= 0")
@@ -95,7 +102,27 @@ class EvalConfig:
         d.pop("workers")
         d["suites"] = list(self.suites)
         d["skills"] = None if self.skills is None else list(self.skills)
+        d["baseline_policies"] = list(self.baseline_policies)
         return d
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()
+
+
+def check_seed(seed: int) -> None:
+    """Refuse a first scenario seed whose scenes overlap the ones ``sim record`` trains on.
+
+    Scenario seed s draws its scene from ``sample_scene`` seeds EVAL_SEED_BASE + s * ATTEMPTS ..
+    + ATTEMPTS - 1 (sim/scenarios.py); ``sim record`` draws episode i from ``sample_scene`` seed
+    ``--seed + i``, small numbers below EVAL_SEED_BASE. A negative s reaches down into them
+    (s = -EVAL_SEED_BASE / ATTEMPTS is record's seed 0), and the policy would be tested on the
+    scenes it was trained on."""
+    from sketchify.sim.scenarios import ATTEMPTS, EVAL_SEED_BASE
+
+    if seed < 0:
+        lowest = EVAL_SEED_BASE + seed * ATTEMPTS
+        shown = f"scene seed {lowest}" if lowest >= 0 else "negative scene seeds"
+        raise UsageError(
+            f"--seed {seed}: its scenarios start at {shown}, inside the range sim record uses for "
+            f"training scenes (0..{EVAL_SEED_BASE - 1}); evaluation seeds must be >= 0"
+        )

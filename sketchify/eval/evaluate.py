@@ -9,8 +9,10 @@ random draw is seeded from the run seed and the episode's name). Wall times go t
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import logging
 import os
 import platform
 import time
@@ -27,6 +29,7 @@ from sketchify.eval.errors import EvalError
 from sketchify.eval.suites import EpisodeSpec, Unit, plan
 
 VERSION = 1
+log = logging.getLogger("sketchify")
 T_STYLES = ("line", "color")  # goal styles that need the translator
 _STATE: dict[str, Any] = {}  # per process: config, policies, loaded checkpoints, translator
 
@@ -63,13 +66,50 @@ def resolve_policies(cfg: EvalConfig) -> list[PolicySpec]:
         specs.append(PolicySpec(cfg.policy, cfg.policy))
     else:
         specs.append(_checkpoint_spec(cfg.policy, cfg.threads, set()))
-    if cfg.baseline_policy is not None:
-        if cfg.baseline_policy in AGENTS:
-            raise UsageError("--baseline-policy takes a checkpoint (the baselines run anyway)")
-        specs.append(_checkpoint_spec(cfg.baseline_policy, cfg.threads, {s.label for s in specs}))
+    for path in cfg.baseline_policies:
+        if path in AGENTS:
+            raise UsageError("--baseline-policy takes checkpoints (the baselines run anyway)")
+        specs.append(_checkpoint_spec(path, cfg.threads, {s.label for s in specs}))
     if cfg.baselines and specs[0].kind == "checkpoint":
         specs += [PolicySpec(k, k) for k in ("expert", "noop", "random")]
     return specs
+
+
+def trained_frame_size(path: str) -> int | None:
+    """The frame side of the shards a checkpoint was trained on (``train-policy`` records it as
+    ``frame_size: [H, W]``); None for checkpoints made before it did."""
+    from sketchify.policy.checkpoint import load_policy_checkpoint
+
+    size = load_policy_checkpoint(path).data.get("frame_size")
+    if size is None:
+        return None
+    h, w = (int(v) for v in size)
+    if h != w:
+        raise EvalError(f"{path}: trained on {h}x{w} frames; the simulator's camera renders "
+                        "square frames")
+    return h
+
+
+def frame_size(cfg: EvalConfig, policies: list[PolicySpec]) -> int:
+    """The camera frame side to render: ``--image-size``, else the size the checkpoints were
+    trained on (they must agree), else DEFAULT_IMAGE_SIZE. A policy fed frames of another size
+    than its shards' still runs (it crops and resizes) but sees objects at another scale, which
+    looks like a weak policy: ``--image-size`` that differs is warned about."""
+    from sketchify.eval.config import DEFAULT_IMAGE_SIZE
+
+    trained = {p.path: trained_frame_size(p.path) for p in policies if p.kind == "checkpoint"}
+    known = {path: n for path, n in trained.items() if n is not None}
+    if cfg.image_size is not None:
+        for path, n in known.items():
+            if n != cfg.image_size:
+                log.warning(f"--image-size {cfg.image_size}: {path} was trained on {n}x{n} frames")
+        return cfg.image_size
+    sizes = sorted(set(known.values()))
+    if len(sizes) > 1:
+        shown = ", ".join(f"{path} {n}x{n}" for path, n in known.items())
+        raise UsageError(f"the checkpoints were trained on different frame sizes ({shown}): "
+                         "give --image-size")
+    return sizes[0] if sizes else DEFAULT_IMAGE_SIZE
 
 
 # -- the worker side ---------------------------------------------------------------------------
@@ -249,8 +289,10 @@ class Prepared:
 
 def prepare(cfg: EvalConfig) -> Prepared:
     """Everything that can fail on bad input, before any simulation: checkpoints loaded and
-    checked, styles against modalities, suites against the policies and scenario variants."""
+    checked, the frame size resolved, styles against modalities, suites against the policies
+    and scenario variants."""
     policies = resolve_policies(cfg)
+    cfg = dataclasses.replace(cfg, image_size=frame_size(cfg, policies))
     episodes, units = plan(cfg, policies)
     return Prepared(cfg, policies, episodes, units, _translator_sha(cfg, episodes))
 
@@ -262,6 +304,7 @@ def evaluate(cfg: EvalConfig, out: Path, resume: bool = False, progress: Any = N
 
     t0 = time.perf_counter()
     pre = prepared or prepare(cfg)
+    cfg = pre.cfg  # with the frame size resolved
     policies, episodes, t_sha = pre.policies, pre.episodes, pre.t_sha
     out.mkdir(parents=True, exist_ok=True)
     _init_worker(cfg, policies, str(out), t_sha, child=False)
@@ -289,6 +332,7 @@ def evaluate(cfg: EvalConfig, out: Path, resume: bool = False, progress: Any = N
 
 def _metrics(cfg: EvalConfig, policies: list[PolicySpec], t_sha: str | None,
              episodes: list[dict]) -> dict[str, Any]:
+    from sketchify.eval.comparisons import comparisons
     from sketchify.eval.metrics import summarize
 
     main = policies[0]
@@ -302,6 +346,7 @@ def _metrics(cfg: EvalConfig, policies: list[PolicySpec], t_sha: str | None,
         "config": cfg.identity(),
         "episodes": episodes,
         "summary": summarize(episodes, cfg.seed),
+        "comparisons": comparisons(episodes, cfg.seed),
     }
 
 

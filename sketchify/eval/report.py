@@ -35,14 +35,16 @@ def _cell_success(r: dict) -> str:
 
 def _long_table(rows: list[dict]) -> list[str]:
     out = ["| skill | variant | goal | policy | n | success [95% CI] | RMSE px [95% CI] | median | "
-           "final RMSE px | excessive retry | right object | steps | errors |",
+           "final RMSE px [95% CI] | excessive retry [95% CI] | right object [95% CI] | steps | errors |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(
             f"| {r['skill']} | {r['variant']} | {r['goal_style']} | {r['policy']} | {r['n']} | "
             f"{_cell_success(r)} | {_cell_rmse(r)} | {_num(r['rmse_px_median'])} | "
-            f"{_num(r['final_rmse_px_mean'])} | {_num(r['excessive_retry_rate'], 2)} | "
-            f"{_num(r['right_object_rate'], 2)} | {_num(r['steps_mean'], 0)} | {r['errors']} |"
+            f"{_num(r['final_rmse_px_mean'])}{_ci(r.get('final_rmse_px_ci95'))} | "
+            f"{_num(r['excessive_retry_rate'], 2)}{_ci(r.get('excessive_retry_ci95'), 2)} | "
+            f"{_num(r['right_object_rate'], 2)}{_ci(r.get('right_object_ci95'), 2)} | "
+            f"{_num(r['steps_mean'], 0)} | {r['errors']} |"
         )
     return out
 
@@ -81,8 +83,28 @@ def _table_two(rows: list[dict]) -> list[str]:
     return [*out, ""]
 
 
-def _suite_section(suite: str, rows: list[dict], plots: list[str]) -> list[str]:
+METRIC_NAMES = {"success": "success", "final_rmse_px": "final RMSE px", "rmse_px": "best-frame RMSE px",
+                "right_object": "right object", "excessive_retry": "excessive retry"}
+
+
+def paired_table(rows: list[dict]) -> list[str]:
+    """Paired comparisons (``eval.comparisons``): a - b per scenario, mean [95% bootstrap CI]."""
+    if not rows:
+        return []
+    out = ["**Paired on the same scenarios** (a - b per scenario: mean [95% bootstrap interval])", "",
+           "| skill | variant | a vs b | metric | n | a | b | a - b [95% CI] | verdict |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lo, hi = r["diff_ci95"]
+        out.append(f"| {r['skill']} | {r['variant']} | {r['a']} vs {r['b']} | {METRIC_NAMES[r['metric']]} | "
+                   f"{r['n']} | {r['a_mean']:.2f} | {r['b_mean']:.2f} | {r['diff_mean']:+.2f} "
+                   f"[{lo:+.2f}, {hi:+.2f}] | {r['verdict']} |")
+    return [*out, ""]
+
+
+def _suite_section(suite: str, rows: list[dict], plots: list[str], paired: list[dict] = ()) -> list[str]:
     out = [f"## {SUITE_TITLES[suite]}", ""]
+    out += paired_table([r for r in paired if r["hypothesis"] == suite])
     if suite == "h1":
         out += _pivot(rows, "variant", lambda r: f"{_cell_rmse(r)} / {_num(r['excessive_retry_rate'], 2)}",
                       "Table I: best-frame RMSE px [95% CI] / excessive-retry rate")
@@ -111,13 +133,14 @@ def report_markdown(metrics: dict, run: dict, plots: list[str]) -> str:
         f"- wall time {run['wall_s']:.1f} s with {run['workers']} worker(s) on {run['cpu']}"
         + (f"; {run['resumed_episodes']} episodes reused by --resume" if run["resumed_episodes"] else ""),
         "- success: the skill's predicate at the end; RMSE: centroids of what the goal moved, "
-        "projected through the camera, goal state vs the best-aligned frame (final: the last "
-        "frame); excessive retry: more grasps than the expert's plan, or away from the goal and "
+        "projected through the camera, goal state vs the best-aligned frame among those where the "
+        "moved objects rest released (final: the last frame); excessive retry: more grasps than the expert's plan, or away from the goal and "
         "back; right object: the thing that moved most is one the goal moved (docs/eval.md).",
         "",
     ]
     for suite in dict.fromkeys(r["suite"] for r in summary):
-        lines += _suite_section(suite, [r for r in summary if r["suite"] == suite], plots)
+        lines += _suite_section(suite, [r for r in summary if r["suite"] == suite], plots,
+                                metrics.get("comparisons", []))
     if failed:
         lines += ["## Failed episodes", "", "| episode | reason |", "|---|---|"]
         lines += [f"| {e['suite']} {e['scenario']} {e['policy']} {e['goal_style']} | "

@@ -7,6 +7,13 @@
   ``distractors_after``), sketch policy vs image policy.
 - H4: ambiguous language, sketch policy vs language policy: variants ``ambiguous`` (several of
   the named object), ``spatial`` ("the left apple") and ``rainbow`` ("complete the rainbow").
+  ``ambiguous`` and ``spatial`` sample their scenes the same way (several instances of the named
+  object), so scenario seed s of both would be one scene told two ways; ``spatial`` takes its
+  seeds from its own block (TIER_SEEDS) so that each tier has scenes of its own.
+
+Checkpoints run where their modality belongs: H1 every one, H2 the sketch policies, H3 the
+sketch and image policies, H4 the sketch and language policies (others are left out of those
+suites, so one run can hold all three modalities).
 
 A unit of work is one scenario (its expert run once) with every episode that uses it.
 """
@@ -31,6 +38,9 @@ H2_SKILLS = ("move_near", "open_drawer")
 H3_VARIANT = "distractors_after"
 H4_VARIANTS = ("ambiguous", "spatial", "rainbow")
 PAIRS = {"h3": ("sketch", "image"), "h4": ("sketch", "language")}
+# First scenario seed of each H4 tier, added to --seed: T2's scenes are not T1's (see above).
+# MAX_EPISODES (config) keeps a cell's seeds inside its block.
+TIER_SEEDS = {"ambiguous": 0, "spatial": 500_000, "rainbow": 0}
 
 
 @dataclass(frozen=True)
@@ -102,17 +112,28 @@ def _check_pair(suite: str, policies: list[PolicySpec]) -> None:
         return  # baselines alone: nothing to compare, still a valid run
     want = PAIRS[suite]
     have = sorted(p.goal or "" for p in checkpoints)
-    if have != sorted(want):
+    if not set(want) <= set(have):
         raise UsageError(
             f"suite {suite} compares {want[0]} and {want[1]} policies: give both as "
             f"--policy and --baseline-policy (got: {', '.join(have)})"
         )
 
 
+def runs_in(suite: str, policy: PolicySpec) -> bool:
+    """Whether ``policy`` has episodes in ``suite`` (see the module doc)."""
+    if policy.kind != "checkpoint" or suite == "h1":
+        return True
+    if suite == "h2":
+        return policy.goal == "sketch"
+    return policy.goal in PAIRS[suite]
+
+
 def _episodes(suite: str, skill: str, variant: str, seed: int, policies: list[PolicySpec],
               cfg: EvalConfig) -> list[EpisodeSpec]:
     out = []
     for p in policies:
+        if not runs_in(suite, p):
+            continue
         if suite == "h2" and p.goal == "sketch":
             styles = [*SKETCH_STYLES, *([DIR_STYLE] if cfg.goal_dir is not None else [])]
         else:
@@ -128,9 +149,9 @@ def _suite_cells(suite: str, cfg: EvalConfig, policies: list[PolicySpec]) -> lis
     if suite == "h1":
         return [(s, "plain") for s in (cfg.skills or TASKS)]
     if suite == "h2":
-        for p in policies:
-            if p.kind == "checkpoint" and p.goal != "sketch":
-                raise UsageError(f"suite h2 compares sketch types: {p.path} takes {p.goal} goals")
+        if policies[0].kind == "checkpoint" and policies[0].goal != "sketch":
+            raise UsageError(f"suite h2 compares sketch types: {policies[0].path} takes "
+                             f"{policies[0].goal} goals")
         return [(s, "plain") for s in (cfg.skills or H2_SKILLS)]
     _check_pair(suite, policies)
     if suite == "h3":
@@ -155,8 +176,9 @@ def plan(cfg: EvalConfig, policies: list[PolicySpec]) -> tuple[list[EpisodeSpec]
     episodes: list[EpisodeSpec] = []
     for suite in cfg.suites:
         for skill, variant in _suite_cells(suite, cfg, policies):
+            first = cfg.seed + (TIER_SEEDS[variant] if suite == "h4" else 0)
             for i in range(cfg.episodes):
-                episodes += _episodes(suite, skill, variant, cfg.seed + i, policies, cfg)
+                episodes += _episodes(suite, skill, variant, first + i, policies, cfg)
     units: dict[tuple[str, str, int], list[EpisodeSpec]] = {}
     for e in episodes:
         units.setdefault((e.skill, e.variant, e.seed), []).append(e)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 
-def save_tiny_checkpoint(path: Path, goal: str, seed: int = 0) -> Path:
+def save_tiny_checkpoint(path: Path, goal: str, seed: int = 0, data: dict | None = None) -> Path:
     import torch
 
     from sketchify.policy.action_tokenizer import ActionTokenizer
@@ -27,7 +27,8 @@ def save_tiny_checkpoint(path: Path, goal: str, seed: int = 0) -> Path:
     actions[:, 7:10] = rng.uniform(-1e-3, 1e-3, (64, 3))
     actions[:, 10] = (np.arange(64) % 32 == 31).astype(float)  # 1 = terminate
     tokenizer = ActionTokenizer.fit(actions, ACTION_NAMES)
-    save_policy(path, PolicyNetwork(cfg), cfg, tokenizer, {"note": "untrained, tests/eval"}, 0)
+    kwargs = {} if data is None else {"data": data}  # None: a checkpoint from before `data`
+    save_policy(path, PolicyNetwork(cfg), cfg, tokenizer, {"note": "untrained, tests/eval"}, 0, **kwargs)
     return path
 
 

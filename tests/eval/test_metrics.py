@@ -64,3 +64,59 @@ def test_summary_counts_errors_as_failures_and_is_seeded() -> None:
     assert r["rmse_px_ci95"][0] >= 1.0 and r["rmse_px_ci95"][1] <= 3.0
     assert m.summarize(eps, seed=0) == rows
     assert 0.0 <= r["success_ci95"][0] <= r["success_rate"] <= r["success_ci95"][1] <= 1.0
+
+
+def _ep(policy: str, scenario: str, success: bool, rmse: float | None, style: str = "line",
+        suite: str = "h3", error: str | None = None) -> dict:
+    return {"suite": suite, "policy": policy, "skill": "move_near", "variant": "distractors_after",
+            "scenario": scenario, "goal_style": style, "success": success, "rmse_px": rmse,
+            "final_rmse_px": rmse, "excessive_retry": None if error else False,
+            "right_object": None if error else success, "steps": 3, "error": error}
+
+
+def test_paired_comparison_pairs_by_scenario_and_says_the_ordering() -> None:
+    from sketchify.eval.comparisons import comparisons
+
+    eps = [_ep("sketch", f"s{i}", True, 2.0 + i % 2) for i in range(20)]
+    eps += [_ep("image", f"s{i}", i % 4 == 0, 9.0 + i % 3, style="image") for i in range(20)]
+    eps.append(_ep("image", "only-image", True, 0.0, style="image"))  # unpaired: left out
+    rows = {r["metric"]: r for r in comparisons(eps, seed=0)}
+    assert set(rows) == {"success", "final_rmse_px", "rmse_px", "right_object", "excessive_retry"}
+    r = rows["rmse_px"]
+    assert r["n"] == 20 and r["a"] == "sketch" and r["b"] == "image"
+    assert r["diff_mean"] == round(r["a_mean"] - r["b_mean"], 4) < 0
+    assert r["diff_ci95"][1] < 0 and r["verdict"] == "sketch < image (interval excludes 0)"
+    assert r["better"] == "a"
+    assert rows["success"]["verdict"] == "sketch > image (interval excludes 0)"
+    assert rows["excessive_retry"]["verdict"] == "sketch = image (interval includes 0)"
+    assert comparisons(eps, seed=0) == comparisons(eps, seed=0)
+
+
+def test_paired_interval_is_narrower_than_unpaired_when_scenes_vary() -> None:
+    """Pairing removes the scene-to-scene spread both policies share."""
+    rng = np.random.default_rng(0)
+    scene = rng.uniform(0, 20, 40)
+    a, b = scene + 1.0 + rng.normal(0, 0.3, 40), scene + rng.normal(0, 0.3, 40)
+    diff, (lo, hi) = m.paired_difference(a, b, np.random.default_rng(1))
+    assert 0.7 < diff < 1.3 and 0 < lo < hi
+    ca, cb = m.bootstrap_ci(a, np.random.default_rng(2)), m.bootstrap_ci(b, np.random.default_rng(3))
+    assert hi - lo < 0.25 * (ca[1] - ca[0] + cb[1] - cb[0])
+
+
+def test_h2_compares_each_sketch_type_with_line() -> None:
+    from sketchify.eval.comparisons import comparisons
+
+    eps = [_ep("sketch", f"s{i}", i < 8, 3.0, style=st, suite="h2")
+           for st in ("line", "freehand", "color") for i in range(10)]
+    pairs = {(r["a"], r["b"]) for r in comparisons(eps, seed=0)}
+    assert pairs == {("sketch (freehand)", "sketch (line)"), ("sketch (color)", "sketch (line)")}
+
+
+def test_error_episodes_fail_and_drop_from_rmse_pairs() -> None:
+    eps_a = [_ep("sketch", "s0", True, 1.0), _ep("sketch", "s1", False, None, error="boom")]
+    eps_b = [_ep("image", "s0", False, 5.0, "image"), _ep("image", "s1", True, 4.0, "image")]
+    assert m.compare(eps_a, eps_b, "rmse_px", 0, "x")["n"] == 1
+    s = m.compare(eps_a, eps_b, "success", 0, "x")
+    assert s["n"] == 2 and s["a_mean"] == 0.5 and s["b_mean"] == 0.5
+    rows = m.summarize(eps_a, seed=0)
+    assert rows[0]["right_object_ci95"] == [1.0, 1.0] and rows[0]["excessive_retry_ci95"] == [0.0, 0.0]

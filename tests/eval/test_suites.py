@@ -42,7 +42,7 @@ def test_pairs_and_modalities() -> None:
     with pytest.raises(UsageError, match="takes image goals"):
         suites.plan(EvalConfig(policy="i", goal_style="sobel"), [IMAGE])
     # --goal-style applies to the checkpoints that can take it; the other keeps its default
-    cfg = EvalConfig(policy="s", baseline_policy="l", suites=("h1",), skills=("move_near",),
+    cfg = EvalConfig(policy="s", baseline_policies=("l",), suites=("h1",), skills=("move_near",),
                      goal_style="freehand")
     episodes, _ = suites.plan(cfg, [SKETCH, LANGUAGE])
     assert [e.goal_style for e in episodes] == ["freehand", "language"] * 5
@@ -56,3 +56,35 @@ def test_missing_variant_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> No
         suites.plan(EvalConfig(policy="s", suites=("h4",)), [SKETCH, LANGUAGE])
     with pytest.raises(EvalError, match="variant 'distractors_after'"):
         suites.plan(EvalConfig(policy="expert", suites=("h3",)), BASE[:1])
+
+
+def test_h4_tiers_have_their_own_scenes() -> None:
+    from sketchify.sim.scenarios import _scene_for
+
+    cfg = EvalConfig(policy="s", baseline_policies=("l",), suites=("h4",), episodes=3)
+    _, units = suites.plan(cfg, [SKETCH, LANGUAGE])
+    seeds = {v: {u.seed for u in units if u.variant == v} for v in suites.H4_VARIANTS}
+    assert seeds["ambiguous"] == {0, 1, 2} and not seeds["ambiguous"] & seeds["spatial"]
+    # The first scene draw of each T2 scenario is not any T1 scenario's
+    t1 = {_scene_for("move_near", "ambiguous", s, 0).placements for s in seeds["ambiguous"]}
+    t2 = {_scene_for("move_near", "spatial", s, 0).placements for s in seeds["spatial"]}
+    assert not t1 & t2
+
+
+def test_one_run_holds_all_three_modalities() -> None:
+    """Each checkpoint runs in the suites its modality belongs to (H1 all, H2 sketch, H3 sketch
+    and image, H4 sketch and language)."""
+    cfg = EvalConfig(policy="s", baseline_policies=("i", "l"), suites=("h1", "h2", "h3", "h4"),
+                     skills=("move_near",), episodes=1)
+    episodes, _ = suites.plan(cfg, [SKETCH, IMAGE, LANGUAGE])
+    ran = {s: {e.policy for e in episodes if e.suite == s} for s in ("h1", "h2", "h3", "h4")}
+    assert ran == {"h1": {"sketch", "image", "language"}, "h2": {"sketch"},
+                   "h3": {"sketch", "image"}, "h4": {"sketch", "language"}}
+
+
+def test_seeds_that_reach_training_scenes_are_refused() -> None:
+    with pytest.raises(UsageError, match=r"--seed -1: .*scene seed 999992, inside the range sim record"):
+        EvalConfig(policy="expert", seed=-1)
+    with pytest.raises(UsageError, match="negative scene seeds"):
+        EvalConfig(policy="expert", seed=-10**6)
+    EvalConfig(policy="expert", seed=0)  # scene seeds from EVAL_SEED_BASE: never a training scene
