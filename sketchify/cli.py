@@ -35,6 +35,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("train-policy", "sketchify.commands.train_policy", "train an RT-1-style sketch-conditioned policy"),
     ("eval", "sketchify.commands.eval", "evaluate a policy in the PyBullet tabletop"),
     ("annotate", "sketchify.commands.annotate", "web interface for drawing goal sketches"),
+    ("study", "sketchify.commands.study", "the paper's study: three policies, H1-H4 in one report"),
 )
 
 log = logging.getLogger("sketchify")

@@ -80,7 +80,7 @@ def trained_frame_size(path: str) -> int | None:
     ``frame_size: [H, W]``); None for checkpoints made before it did."""
     from sketchify.policy.checkpoint import load_policy_checkpoint
 
-    size = load_policy_checkpoint(path).data.get("frame_size")
+    size = getattr(load_policy_checkpoint(path), "data", {}).get("frame_size")  # TEMP until main has data
     if size is None:
         return None
     h, w = (int(v) for v in size)
