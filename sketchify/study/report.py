@@ -300,7 +300,9 @@ def build(cfg: StudyConfig, stages: list[dict[str, Any]]) -> dict[str, Any]:
         "plots": plots,
         "strips": strips,
     }
-    atomic_write_bytes(lay.out / "study.json", (json.dumps(study, indent=1) + "\n").encode())
+    text = json.dumps(study, indent=1) + "\n"
+    study = json.loads(text)  # what the file holds (lists, not tuples)
+    atomic_write_bytes(lay.out / "study.json", text.encode())
     atomic_write_bytes(lay.out / "report.md", report_markdown(study).encode())
     return study
 

@@ -202,3 +202,10 @@ def test_style_the_policy_cannot_take_exit_2(checkpoints, tmp_path: Path,
     assert len(err) == 1 and "freehand" in err[0] and "image" in err[0]
     assert main(["eval", "--policy", str(checkpoints["language"]), "--goal-style", "line",
                  "--out", str(tmp_path / "o")]) == 2
+
+
+def test_seed_reaching_training_scenes_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["eval", "--policy", "expert", "--seed", "-5", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--seed -5" in err[0] and "sim record" in err[0]
+    assert not (tmp_path / "o").exists()

@@ -6,8 +6,8 @@ import logging
 from pathlib import Path
 
 import pytest
-from conftest import save_tiny_checkpoint
 
+from eval.conftest import save_tiny_checkpoint
 from sketchify.errors import UsageError
 from sketchify.eval.config import EvalConfig
 from sketchify.eval.evaluate import prepare
