@@ -102,8 +102,21 @@ class GoalConfig:
     mix: Mapping[str, float] = field(
         default_factory=lambda: {"line": 0.4, "color": 0.2, "sobel": 0.2, "image": 0.2}
     )
+    # The square of the goal frame (x0, y0, side, fractions of it) that every goal is made from,
+    # at ``size`` pixels (0: the square's own). With a fixed camera whose workspace is a part of
+    # the frame, T then draws the objects at its own input size instead of a few pixels each; the
+    # policy is told (shard meta goal.view) and cuts its crops of the goal from it. None: the frame.
+    view: tuple[float, float, float] | None = None
+    size: int = 0
 
     def __post_init__(self) -> None:
+        if self.view is not None:
+            view = tuple(float(v) for v in self.view)
+            if len(view) != 3 or view[2] <= 0 or min(view) < 0 or max(view[0], view[1]) + view[2] > 1 + 1e-9:
+                _fail("goal.view", self.view, "must be [x0, y0, side] of a square inside the frame")
+            object.__setattr__(self, "view", view)
+        if self.size < 0:
+            _fail("goal.size", self.size, "must be >= 0")
         mix = dict(self.mix)
         for kind, p in mix.items():
             if kind not in GOAL_KINDS:
@@ -178,8 +191,14 @@ class Pipeline:
     name: str = "default"
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict, echoed into every output (manifest, checkpoints)."""
-        return _jsonable(dataclasses.asdict(self))
+        """Plain JSON-able dict, echoed into every output (manifest, checkpoints). Keys added
+        after the first release are left out while they hold their defaults, so an output made
+        without them keeps its bytes."""
+        data = _jsonable(dataclasses.asdict(self))
+        for section, key, default in _LATER_KEYS:
+            if data[section].get(key) == default:
+                del data[section][key]
+        return data
 
     def replace(self, **sections: Any) -> Pipeline:
         return dataclasses.replace(self, **sections)
@@ -192,6 +211,8 @@ def _jsonable(value: Any) -> Any:
         return [_jsonable(v) for v in value]
     return value
 
+
+_LATER_KEYS = (("goal", "view", None), ("goal", "size", 0))
 
 _SECTIONS = {
     "source": SourceConfig,

@@ -59,6 +59,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--label-sigma", type=float, default=0.0, metavar="BINS",
                    help="HL-Gauss target std in bins for continuous action dims (0: RT-1's one-hot "
                         "cross-entropy)")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="keep an exponential moving average of the weights with this decay (e.g. "
+                        "0.999) and save it as policy.safetensors (0: off)")
+    p.add_argument("--shift-px", type=int, default=0, metavar="PX",
+                   help="DrQ random shift: pad each window by PX pixels and cut it back at a random "
+                        "offset, frames and goal alike (0: off)")
     p.add_argument("--cache-mb", type=int, default=1024,
                    help="decoded frames kept in memory per data worker, MB (0: decode every window)")
     p.add_argument("--steps", type=int, default=1000, help="total optimizer steps of the run")
@@ -94,16 +100,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--out DIR is required (or --dry-run)")
     if not args.shards and not args.resume:
         raise UsageError("--shards DIR... is required (the relabel output)")
-    cfg = TrainConfig(
-        shards=tuple(args.shards), out=args.out, preset=args.preset, goal=args.goal, image_size=args.image_size,
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
-        warmup_steps=args.warmup_steps, grad_clip=args.grad_clip, precision=args.precision,
-        device=args.device, seed=args.seed, checkpoint_every=args.checkpoint_every,
-        log_every=args.log_every, workers=args.workers, shuffle_buffer=args.shuffle_buffer,
-        history=args.history, chunk=args.chunk, cache_mb=args.cache_mb, state=args.state,
-        crop_scale=args.crop_scale, view=args.view, output_stride=args.output_stride,
-        keypoints=args.keypoints, label_sigma=args.label_sigma,
-    )
+    cfg = config_from_args(args, TrainConfig)
     main = int(os.environ.get("RANK", "0")) == 0
     bars = []  # opened at the first step, so that a bad input fails before any progress bar
 
@@ -127,6 +124,19 @@ def run(args: argparse.Namespace) -> int:
               f"{last['loss']:.4f}, action-token accuracy {last['accuracy']:.3f}; "
               f"checkpoint {result.out / 'policy.safetensors'}")
     return 0
+
+
+def config_from_args(args: argparse.Namespace, cls: type):
+    """The frozen config ``cls`` from the parsed flags: every field of it is a flag of the same
+    name (``--batch-size`` -> ``batch_size``), so a new field needs a flag and nothing else."""
+    import dataclasses
+
+    values = vars(args)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    missing = sorted(fields - set(values))
+    if missing:  # a field without its flag: a programming error, caught by the CLI's tests
+        raise TypeError(f"{cls.__name__} fields without a command-line flag: {', '.join(missing)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in fields})
 
 
 def _progress(total: int):

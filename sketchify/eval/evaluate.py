@@ -148,11 +148,12 @@ def _episode(spec: EpisodeSpec, scenario: Any) -> dict[str, Any]:
 
     cfg: EvalConfig = _STATE["cfg"]
     try:
+        agent = _agent(_STATE["policies"][spec.policy], spec)
         if spec.goal_style == "none":
             goal: Any = scenario.goal_image
         else:
-            goal = make_goal(spec.goal_style, scenario, cfg.seed, _translate, cfg.goal_dir)
-        agent = _agent(_STATE["policies"][spec.policy], spec)
+            view, size = _goal_view(agent)
+            goal = make_goal(spec.goal_style, scenario, cfg.seed, _translate, cfg.goal_dir, view, size)
         rollout = run_episode(scenario, agent, goal, step_limit(scenario.expert_steps, cfg.max_steps),
                               keep_frames=cfg.strips)
     except Exception as err:  # one failed episode; the others go on
@@ -160,6 +161,15 @@ def _episode(spec: EpisodeSpec, scenario: Any) -> dict[str, Any]:
     if cfg.strips:
         write_strip(_STATE["out"] / "strips" / f"{spec.key}.png", spec, scenario, goal, rollout)
     return {**_head(spec), **rollout.metrics, "error": None}
+
+
+def _goal_view(agent: Any) -> tuple[tuple[float, float, float] | None, int]:
+    """The square of the frame a trained policy's goals show, and at how many pixels (what its
+    shards' goals were: relabel's [goal] view and size); (None, 0) for the whole frame."""
+    policy = getattr(agent, "policy", None)
+    if policy is None or tuple(policy.cfg.goal_view) == (0.0, 0.0, 1.0):
+        return None, 0
+    return tuple(policy.cfg.goal_view), int(policy.info.get("data", {}).get("goal_size", 0))
 
 
 def _head(spec: EpisodeSpec) -> dict[str, Any]:

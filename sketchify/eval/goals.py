@@ -37,24 +37,29 @@ def style_rng(seed: int, scenario_id: str, stream: str) -> np.random.Generator:
 
 
 def make_goal(style: str, scenario: Any, seed: int, translate: Callable[[np.ndarray], np.ndarray],
-              goal_dir: Path | None = None) -> np.ndarray | str:
-    """The goal of ``style`` for ``scenario``: uint8 (H, W, 3) RGB, or the instruction."""
-    from sketchify.relabel.augment import goal_variants
+              goal_dir: Path | None = None, view: tuple[float, float, float] | None = None,
+              size: int = 0) -> np.ndarray | str:
+    """The goal of ``style`` for ``scenario``: uint8 (H, W, 3) RGB, or the instruction. With a
+    ``view`` (the policy's goal view, relabel's [goal] view) the goal shows that square of the
+    frame at ``size`` pixels, made as relabel made the training goals: T and Sobel run on the
+    cut-out, a drawn goal (free-hand, annotated) is cut from the whole frame's drawing."""
+    from sketchify.relabel.augment import goal_variants, view_crop
 
     if style == "language":
         return scenario.instruction
+    image = view_crop(np.array(scenario.goal_image), view, size)
     if style == "image":
-        return np.array(scenario.goal_image)
+        return image
     if style == "sobel":
-        return goal_variants(scenario.goal_image, None)["sobel"]
+        return goal_variants(image, None)["sobel"]
     if style in ("line", "color"):
-        return goal_variants(scenario.goal_image, translate(scenario.goal_image))[style]
+        return goal_variants(image, translate(image))[style]
     if style == "freehand":
-        return freehand_sketch(scenario, seed)
+        return view_crop(freehand_sketch(scenario, seed), view, size)
     if style == "dir":
         if goal_dir is None:
             raise EvalError("goal style 'dir' without a sketch folder")
-        return annotated_sketch(goal_dir, scenario.id, scenario.image_size)
+        return view_crop(annotated_sketch(goal_dir, scenario.id, scenario.image_size), view, size)
     raise EvalError(f"unknown goal style {style!r}")
 
 

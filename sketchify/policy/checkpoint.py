@@ -8,6 +8,7 @@ parameter (named, checked on load) and the param groups, for ``--resume``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,9 @@ class PolicyCheckpoint:
     train_config: dict[str, Any]
     step: int
     state_dict: dict[str, torch.Tensor]
+    # What the shards it trained on looked like (``frame_size`` [H, W] of their frames, ...), so
+    # eval renders what the policy was trained on; {} for checkpoints written before it existed.
+    data: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def _write(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
@@ -68,7 +72,8 @@ def _metadata(path: Path, data: bytes) -> dict[str, str]:
 
 
 def save_policy(path: str | Path, network: nn.Module, policy_config: PolicyConfig,
-                action_tokenizer: ActionTokenizer, train_config: dict[str, Any], step: int) -> None:
+                action_tokenizer: ActionTokenizer, train_config: dict[str, Any], step: int,
+                data: dict[str, Any] | None = None) -> None:
     metadata = {
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
@@ -76,6 +81,7 @@ def save_policy(path: str | Path, network: nn.Module, policy_config: PolicyConfi
         "action_tokenizer": json.dumps(action_tokenizer.to_dict(), sort_keys=True),
         "train_config": json.dumps(train_config, sort_keys=True),
         "step": str(step),
+        "data": json.dumps(data or {}, sort_keys=True),
     }
     state = {k: v.float() if v.is_floating_point() else v for k, v in network.state_dict().items()}
     _write(Path(path), state, metadata)
@@ -92,6 +98,7 @@ def load_policy_checkpoint(path: str | Path) -> PolicyCheckpoint:
             train_config=json.loads(meta.get("train_config", "{}")),
             step=int(meta.get("step", "0")),
             state_dict=tensors,
+            data=json.loads(meta.get("data", "{}")),
         )
     except (KeyError, ValueError, TypeError) as err:
         raise PolicyError(f"{path}: bad checkpoint metadata: {err}") from err

@@ -36,6 +36,9 @@ class PolicyConfig:
     # The square of the camera image the policy looks at, (x0, y0, side) relative to the image;
     # RT-1's crop is taken within it. A fixed camera's workspace, so pixels go to the objects.
     view: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    # The square of the camera image that the goal images show (relabel's [goal] view, recorded
+    # in the shards): the goal's crop is cut from it, not from a whole frame. Must hold ``view``.
+    goal_view: tuple[float, float, float] = (0.0, 0.0, 1.0)
     width_mult: float = 1.2  # EfficientNet width multiplier (B3)
     depth_mult: float = 1.4  # EfficientNet depth multiplier (B3)
     # EfficientNet's total stride (RT-1: 32). 16 or 8 keep the later stages at a higher
@@ -95,6 +98,12 @@ class PolicyConfig:
         x0, y0, side = self.view if len(self.view) == 3 else (-1.0, -1.0, 0.0)
         if min(x0, y0) < 0.0 or side <= 0.0 or max(x0, y0) + side > 1.0 + 1e-9:
             _fail("view", self.view, "must be (x0, y0, side) with the square inside the image [0, 1]")
+        object.__setattr__(self, "goal_view", tuple(float(v) for v in self.goal_view))
+        gx, gy, gside = self.goal_view if len(self.goal_view) == 3 else (-1.0, -1.0, 0.0)
+        if min(gx, gy) < 0.0 or gside <= 0.0 or max(gx, gy) + gside > 1.0 + 1e-9:
+            _fail("goal_view", self.goal_view, "must be (x0, y0, side) with the square inside the image [0, 1]")
+        if x0 < gx - 1e-6 or y0 < gy - 1e-6 or x0 + side > gx + gside + 1e-6 or y0 + side > gy + gside + 1e-6:
+            _fail("view", self.view, f"must lie inside the goal's view {self.goal_view} (the goal shows no more)")
         object.__setattr__(self, "state_mean", tuple(float(v) for v in self.state_mean))
         object.__setattr__(self, "state_std", tuple(float(v) for v in self.state_std))
         if len(self.state_mean) != len(self.state_std):

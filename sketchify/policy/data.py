@@ -28,7 +28,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from sketchify.policy.action_tokenizer import ActionTokenizer
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.instruction import instruction_ids
-from sketchify.policy.preprocess import centre_box, crop_resize, random_box
+from sketchify.policy.preprocess import centre_box, crop_resize, random_box, relative_to
 from sketchify.shards import ShardError, ShardSample, read_shard, shard_paths
 
 
@@ -47,6 +47,8 @@ class WindowConfig:
     cache_mb: int = 0  # decoded frames kept in memory per data worker (0: decode every window)
     chunk: int = 1  # actions predicted per step (action chunking; 1: RT-1)
     state: bool = False  # give each window its frames' state vectors (``state.npy``)
+    shift_px: int = 0  # DrQ's random shift of the whole window (TrainConfig.shift_px); 0: none
+    goal_view: tuple[float, float, float] = (0.0, 0.0, 1.0)  # PolicyConfig.goal_view
 
 
 class DecodedCache:
@@ -142,6 +144,37 @@ def state_statistics(shards: Sequence[Path]) -> tuple[np.ndarray, np.ndarray]:
     return data.mean(axis=0), np.where(std > 1e-6, std, 1.0)
 
 
+@dataclass(frozen=True)
+class ShardSurvey:
+    """What the samples' meta.json say of their images (the images themselves are not read)."""
+
+    frame_sizes: dict[tuple[int, int], int]  # episodes with frames of each (height, width)
+    goal_view: tuple[float, float, float]  # relabel's [goal] view, the same for every sample
+    goal_size: int  # the side in pixels of goals made from a view (0: none was)
+
+
+def survey(shards: Sequence[Path]) -> ShardSurvey:
+    sizes: dict[tuple[int, int], int] = {}
+    views: dict[tuple[float, ...], str] = {}
+    goal_size = 0
+    for path in shards:
+        _, metas = _shard_arrays(path, "actions.npy")
+        for key, meta in metas.items():
+            image = meta.get("image") or {}
+            if "height" in image and "width" in image:
+                size = (int(image["height"]), int(image["width"]))
+                sizes[size] = sizes.get(size, 0) + 1
+            view = tuple(float(v) for v in (meta.get("goal") or {}).get("view", (0.0, 0.0, 1.0)))
+            views.setdefault(view, f"{path}:{key}")
+            goal_size = max(goal_size, int((meta.get("goal") or {}).get("size", 0)))
+    if len(views) > 1:
+        (a, wa), (b, wb) = list(views.items())[:2]
+        raise PolicyError(f"{wb}: its goal shows the view {list(b)} of the frame, {wa}'s {list(a)}: "
+                          f"relabel every input with one [goal] view")
+    view = next(iter(views), (0.0, 0.0, 1.0))
+    return ShardSurvey(sizes, (view[0], view[1], view[2]), goal_size)
+
+
 def action_statistics(shards: Sequence[Path]) -> tuple[np.ndarray, tuple[str, ...]]:
     """Every action of every episode (N, A) and the action names, checked to agree across samples."""
     chunks, names, where = [], None, None
@@ -186,8 +219,9 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
     ahead = index[:, None] + np.arange(cfg.chunk)[None, :]  # (D, C)
     future = ahead < len(sample)
     actions = sample.actions[np.minimum(ahead, len(sample) - 1)]  # (D, C, A)
+    shift = _draw_shift(cfg.shift_px, rng)
     item = {
-        "frames": np.stack([decoded[i] for i in index]),  # (D, S, S, 3) uint8
+        "frames": np.stack([shifted(decoded[i], shift) for i in index]),  # (D, S, S, 3) uint8
         "tokens": tokenizer.tokenize(actions).reshape(len(index), -1),  # (D, C*A) int64
         "valid": valid,  # (D,) bool
         "future": future,  # (D, C) bool
@@ -202,8 +236,29 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
         )  # (words,) int64
     else:
         data = sample.sketch if cfg.goal == "sketch" else sample.goal
-        item["goal"] = crop_resize(decode(data, f"{sample.key} {cfg.goal}"), box, cfg.image_size)
+        goal_box = relative_to(cfg.goal_view, box)  # the goal shows only its view of the frame
+        item["goal"] = shifted(crop_resize(decode(data, f"{sample.key} {cfg.goal}"), goal_box, cfg.image_size), shift)
     return item
+
+
+def _draw_shift(px: int, rng: np.random.Generator) -> tuple[int, int] | None:
+    """(dx, dy) in [-px, px], drawn after the crop box (so px = 0 leaves the stream as it was)."""
+    if px <= 0:
+        return None
+    dx, dy = rng.integers(-px, px + 1, size=2)
+    return int(dx), int(dy)
+
+
+def shifted(image: np.ndarray, shift: tuple[int, int] | None) -> np.ndarray:
+    """uint8 (S, S, 3) moved by (dx, dy) pixels, the edge pixels repeated into the gap (DrQ's
+    pad-and-crop)."""
+    if shift is None or shift == (0, 0):
+        return image
+    dx, dy = shift
+    p = max(abs(dx), abs(dy))
+    padded = np.pad(image, ((p, p), (p, p), (0, 0)), mode="edge")
+    h, w = image.shape[:2]
+    return padded[p - dy : p - dy + h, p - dx : p - dx + w]
 
 
 def shuffled(items: Iterator[Any], size: int, rng: np.random.Generator) -> Iterator[Any]:

@@ -26,7 +26,7 @@ from sketchify.policy.checkpoint import load_policy_checkpoint, load_weights
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.instruction import instruction_ids
 from sketchify.policy.network import PolicyNetwork
-from sketchify.policy.preprocess import centre_box, crop_resize
+from sketchify.policy.preprocess import centre_box, crop_resize, relative_to
 
 
 class Policy:
@@ -50,20 +50,23 @@ class Policy:
         ckpt = load_policy_checkpoint(path)
         network = PolicyNetwork(ckpt.policy_config)
         load_weights(path, network, ckpt.state_dict)
-        info = {"path": str(path), "step": ckpt.step, "train_config": ckpt.train_config}
+        info = {"path": str(path), "step": ckpt.step, "train_config": ckpt.train_config, "data": ckpt.data}
         return cls(network, ckpt.action_tokenizer, device, info)
 
     @property
     def goal_modality(self) -> str:
         return self.cfg.goal
 
-    def _image(self, image: np.ndarray, what: str) -> torch.Tensor:
+    def _image(self, image: np.ndarray, what: str, goal: bool = False) -> torch.Tensor:
         image = np.asarray(image)
         if image.ndim == 2 and image.dtype == np.uint8:  # a grey sketch, as the translator writes
             image = np.repeat(image[:, :, None], 3, axis=2)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise PolicyError(f"{what} must be uint8 (H, W, 3) RGB, got {image.dtype} {image.shape}")
-        pixels = crop_resize(image, centre_box(self.cfg.crop_scale, self.cfg.view), self.cfg.image_size)
+        box = centre_box(self.cfg.crop_scale, self.cfg.view)
+        if goal:  # a goal image shows only the goal's view of the frame (relabel's [goal] view)
+            box = relative_to(self.cfg.goal_view, box)
+        pixels = crop_resize(image, box, self.cfg.image_size)
         return torch.from_numpy(pixels).to(self.device)[None]  # (1, S, S, 3)
 
     def reset(self, goal: np.ndarray | str) -> None:
@@ -79,7 +82,7 @@ class Policy:
         else:
             if isinstance(goal, str):
                 raise PolicyError(f"this policy takes {self.cfg.goal} goals: reset(goal) needs an image")
-            self._goal = self._image(goal, "goal")
+            self._goal = self._image(goal, "goal", goal=True)
 
     @torch.inference_mode()
     def act(self, observation: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:

@@ -21,6 +21,12 @@ def within(view: CropBox, box: CropBox) -> CropBox:
     return (view[0] + box[0] * view[2], view[1] + box[1] * view[2], box[2] * view[2])
 
 
+def relative_to(view: CropBox, box: CropBox) -> CropBox:
+    """``box`` of the whole image as a box of the square ``view`` (the inverse of ``within``):
+    where a crop lies in a goal that shows only ``view``."""
+    return ((box[0] - view[0]) / view[2], (box[1] - view[1]) / view[2], box[2] / view[2])
+
+
 def centre_box(scale: float, view: CropBox = WHOLE) -> CropBox:
     off = (1.0 - scale) / 2
     return within(view, (off, off, scale))

@@ -45,6 +45,7 @@ from sketchify.policy.data import (
     collate,
     find_shards,
     state_statistics,
+    survey,
 )
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
@@ -52,6 +53,7 @@ from sketchify.policy.network import PolicyNetwork
 from sketchify.translate.precisions import resolve_training_precision
 
 POLICY_FILE = "policy.safetensors"
+RAW_FILE = "policy-raw.safetensors"  # with --ema: the weights being trained (policy.safetensors: their average)
 OPTIMIZER_FILE = "optimizer.safetensors"
 METRICS_FILE = "metrics.jsonl"
 LOSS_CURVE_FILE = "loss.png"
@@ -92,6 +94,14 @@ class TrainConfig:
     # target is a Gaussian of this many bins' std around its bin instead of the bin alone, so a
     # prediction one bin off costs less than one 100 bins off. 0: RT-1's one-hot cross-entropy.
     label_sigma: float = 0.0
+    # Polyak averaging of the weights (as robomimic and Diffusion Policy keep): policy.safetensors
+    # holds the average, which eval runs; policy-raw.safetensors the weights being trained, for
+    # --resume. The decay's warm-up is min(ema, (1 + step) / (10 + step)). 0: off.
+    ema: float = 0.0
+    # DrQ's random shift (Kostrikov et al. 2020): every window is padded by this many pixels
+    # (edges repeated) and cut back at a random offset, the same for its frames and its goal so
+    # that early fusion stays pixel-aligned: a camera nudged, not a goal moved. 0: off.
+    shift_px: int = 0
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -113,6 +123,10 @@ class TrainConfig:
             bad("image_size", "must be at least 32 (or 0 for the preset's)")
         if self.label_sigma < 0:
             bad("label_sigma", "must not be negative")
+        if not 0.0 <= self.ema < 1.0:
+            bad("ema", "must be in [0, 1): the decay of the weights' moving average (0: off)")
+        if self.shift_px < 0:
+            bad("shift_px", "must not be negative")
         if self.keypoints < -1:
             bad("keypoints", "must be >= 0, or -1 for the preset's")
         if self.batch_size < 0 or self.lr < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
@@ -206,6 +220,9 @@ def optimizer_for(network: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Ada
     # The optimizer's parameter order is decay then no_decay: names listed the same way.
     ids = {id(p): n for n, p in named}
     names = [ids[id(p)] for p in decay + no_decay]
+    # Not fused=True: 1.07-1.2x the samples/s of the sim preset's step on a 2-core EPYC, but a
+    # run resumed from a checkpoint then parts from the uninterrupted one in the last bits from
+    # its second step on (tests/policy/test_train.py), and bit-exact resume is the contract.
     return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99)), names
 
 
@@ -294,11 +311,14 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
     """The network (restored when resuming) and its action tokenizer (statistics computed once)."""
     if ckpt is not None:
         network = PolicyNetwork(ckpt.policy_config)
-        load_weights(Path(cfg.out) / POLICY_FILE, network, ckpt.state_dict)
+        path = Path(cfg.out) / (RAW_FILE if cfg.ema else POLICY_FILE)
+        state = load_policy_checkpoint(path).state_dict if cfg.ema else ckpt.state_dict
+        load_weights(path, network, state)
         return network, ckpt.action_tokenizer
     actions, names = action_statistics(shards)
     tokenizer = ActionTokenizer.fit(actions, names, bins=PRESETS[cfg.preset].action_bins)
     mean, std = state_statistics(shards) if cfg.state else ((), ())
+    goal_view = survey(shards).goal_view
     torch.manual_seed(cfg.seed)
     network = PolicyNetwork(resolve_config(cfg.preset, goal=cfg.goal, image_size=cfg.image_size,
                                            history=cfg.history, chunk=cfg.chunk,
@@ -306,6 +326,7 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
                                            state_std=tuple(std),
                                            crop_scale=cfg.crop_scale or PRESETS[cfg.preset].crop_scale,
                                            view=tuple(cfg.view) or PRESETS[cfg.preset].view,
+                                           goal_view=goal_view,
                                            output_stride=cfg.output_stride or PRESETS[cfg.preset].output_stride,
                                            keypoints=PRESETS[cfg.preset].keypoints if cfg.keypoints < 0 else cfg.keypoints))
     return network, tokenizer
@@ -317,7 +338,8 @@ def _loader(shards: list[Path], tokenizer: ActionTokenizer, pc: PolicyConfig, cf
         goal=pc.goal, image_size=pc.image_size, history=pc.history, crop_scale=pc.crop_scale, view=pc.view,
         shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed,
         instruction_buckets=pc.instruction_buckets, instruction_words=pc.instruction_words,
-        cache_mb=cfg.cache_mb, chunk=pc.chunk, state=pc.state_dim > 0,
+        cache_mb=cfg.cache_mb, chunk=pc.chunk, state=pc.state_dim > 0, shift_px=cfg.shift_px,
+        goal_view=pc.goal_view,
     )
     dataset = ShardWindows(shards, tokenizer, windows, dist_info.rank, dist_info.world_size,
                            batch_size=cfg.batch_size, skip_batches=start)
@@ -335,11 +357,43 @@ def _worker_init(_worker_id: int) -> None:
     torch.set_num_threads(1)
 
 
+class WeightAverage:
+    """An exponential moving average of a network's weights and buffers (BatchNorm's running
+    statistics too, as timm's ModelEmaV2 keeps them), held in a second network of the same shape."""
+
+    def __init__(self, network: PolicyNetwork, decay: float, state: dict[str, torch.Tensor] | None = None) -> None:
+        self.decay = decay
+        self.network = PolicyNetwork(network.cfg).to(next(network.parameters()).device)
+        self.network.load_state_dict(network.state_dict() if state is None else state)
+        self.network.requires_grad_(False)
+        self._pairs: tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]] | None = None
+
+    @torch.no_grad()
+    def update(self, network: nn.Module, step: int) -> None:
+        # Early on the average follows the weights closely: a decay of 0.999 from step 0 would
+        # keep the random initialisation in it for thousands of steps.
+        d = min(self.decay, (1 + step) / (10 + step))
+        if self._pairs is None:  # the tensors themselves, found once (their storage never moves)
+            mine, theirs = self.network.state_dict(), network.state_dict()
+            floats = [k for k, v in theirs.items() if v.is_floating_point()]
+            others = [k for k, v in theirs.items() if not v.is_floating_point()]
+            self._pairs = ([mine[k] for k in floats], [theirs[k] for k in floats],
+                           [mine[k] for k in others], [theirs[k] for k in others])
+        avg, cur, avg_int, cur_int = self._pairs
+        torch._foreach_lerp_(avg, cur, 1.0 - d)  # one pass over all of them, not one op each
+        for a, c in zip(avg_int, cur_int, strict=True):
+            a.copy_(c)
+
+
 def _checkpoint(out: Path, network: PolicyNetwork, optimizer: torch.optim.Optimizer, names: list[str],
-                tokenizer: ActionTokenizer, cfg: TrainConfig, step: int, rows: list[dict[str, Any]]) -> None:
+                tokenizer: ActionTokenizer, cfg: TrainConfig, step: int, rows: list[dict[str, Any]],
+                data: dict[str, Any], average: WeightAverage | None = None) -> None:
     (out / "checkpoints").mkdir(exist_ok=True)
+    served = network if average is None else average.network  # what eval and --resume's policy are
     for path in (out / "checkpoints" / f"step-{step:06d}.safetensors", out / POLICY_FILE):
-        save_policy(path, network, network.cfg, tokenizer, cfg.to_dict(), step)
+        save_policy(path, served, network.cfg, tokenizer, cfg.to_dict(), step, data)
+    if average is not None:
+        save_policy(out / RAW_FILE, network, network.cfg, tokenizer, cfg.to_dict(), step, data)
     save_optimizer(out / OPTIMIZER_FILE, optimizer, names, step)
     write_loss_curve(out / LOSS_CURVE_FILE, [r["step"] for r in rows], [r["loss"] for r in rows],
                      f"{cfg.preset} / {cfg.goal} goals: training loss")
@@ -359,6 +413,8 @@ class _Run:
     start: int
     metrics: MetricsLog
     batches: Iterator[dict[str, torch.Tensor]]
+    data: dict[str, Any]  # the checkpoint's record of the shards (``shard_record``)
+    average: WeightAverage | None  # --ema
     continuous: torch.Tensor  # (C*A,) bool: tokens that are bins of a continuous dim (chunk major)
 
 
@@ -387,8 +443,22 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     metrics = MetricsLog(out / METRICS_FILE, header, start if ckpt else None, dist_info.rank == 0)
     batches = iter(_loader(shards, tokenizer, network.cfg, cfg, dist_info, start))
     continuous = torch.tensor([not d for d in tokenizer.discrete], device=dist_info.device).repeat(network.cfg.chunk)
+    data = ckpt.data if ckpt and ckpt.data else shard_record(shards, network.cfg)
+    average = WeightAverage(network, cfg.ema, ckpt.state_dict if ckpt else None) if cfg.ema else None
     return _Run(cfg, dist_info, network, model, optimizer, names, tokenizer, start, metrics, batches,
-                continuous)
+                data, average, continuous)
+
+
+def shard_record(shards: list[Path], pc: PolicyConfig) -> dict[str, Any]:
+    """What the checkpoint records of its shards: the frame size most of their episodes have
+    (eval renders at it by default) and the view the policy cuts from them."""
+    found = survey(shards)
+    sizes = found.frame_sizes
+    record: dict[str, Any] = {"view": list(pc.view), "goal_view": list(pc.goal_view), "goal_size": found.goal_size}
+    if sizes:
+        record["frame_size"] = list(max(sizes, key=lambda s: (sizes[s], s)))
+        record["frame_sizes"] = {f"{h}x{w}": n for (h, w), n in sorted(sizes.items())}
+    return record
 
 
 def _finish(run: _Run) -> None:
@@ -423,6 +493,8 @@ def train(cfg: TrainConfig, resume: bool = False,
         loss.backward()
         torch.nn.utils.clip_grad_norm_(run.network.parameters(), cfg.grad_clip)
         optimizer.step()
+        if run.average is not None:
+            run.average.update(run.network, step)
 
         done, row = step + 1, None
         if done % cfg.log_every == 0 or done == cfg.steps:
@@ -438,7 +510,7 @@ def train(cfg: TrainConfig, resume: bool = False,
             tick, tick_step = time.perf_counter(), done
         if run.dist.rank == 0 and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
             _checkpoint(Path(cfg.out), run.network, optimizer, run.names, run.tokenizer, cfg, done,
-                        run.metrics.rows)
+                        run.metrics.rows, run.data, run.average)
         if on_step is not None:
             on_step(done, row)
     _finish(run)

@@ -303,6 +303,28 @@ def warp(image: np.ndarray, m: np.ndarray | None, border: str) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+# The goal's view
+
+
+def view_crop(image: np.ndarray, view: tuple[float, float, float] | None, size: int = 0) -> np.ndarray:
+    """The square ``view`` (x0, y0, side; fractions of the image) of ``image``, at ``size`` x
+    ``size`` pixels (0: the square's own side in pixels). Relabel's goals and eval's are both cut
+    with it (``[goal] view``), so a policy sees the same goal in both."""
+    if view is None and size <= 0:
+        return image
+    h, w = image.shape[:2]
+    x0, y0, side = view if view is not None else (0.0, 0.0, 1.0)
+    left, top = round(x0 * w), round(y0 * h)
+    right, bottom = max(left + 1, round((x0 + side) * w)), max(top + 1, round((y0 + side) * h))
+    crop = image[top:bottom, left:right]
+    n = size or max(crop.shape[:2])
+    if crop.shape[:2] == (n, n):
+        return np.ascontiguousarray(crop)
+    shrink = crop.shape[0] > n or crop.shape[1] > n
+    return cv2.resize(crop, (n, n), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+
+
+# ---------------------------------------------------------------------------------------------
 # A
 
 

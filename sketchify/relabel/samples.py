@@ -53,7 +53,8 @@ class GoalFrame:
     key: str
     episode: Episode
     index: int
-    rgb: np.ndarray  # uint8 (H, W, 3)
+    rgb: np.ndarray  # uint8 (H, W, 3): the goal's view of the frame (the frame, without [goal] view)
+    frame_shape: tuple[int, int] = (0, 0)  # (H, W) of the frame itself
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,8 +71,12 @@ class SampleHead:
 
 
 def goal_frame(path: str, key: str, ep: Episode, pipeline: Pipeline) -> GoalFrame:
+    from sketchify.relabel.augment import view_crop
+
     index = ep.goal_index(pipeline.goal.frame)
-    return GoalFrame(path, key, ep, index, ep.frames[index].rgb(pipeline.source.max_pixels))
+    rgb = ep.frames[index].rgb(pipeline.source.max_pixels)
+    return GoalFrame(path, key, ep, index, view_crop(rgb, pipeline.goal.view, pipeline.goal.size),
+                     (int(rgb.shape[0]), int(rgb.shape[1])))
 
 
 def sample_head(
@@ -80,9 +85,11 @@ def sample_head(
     out = pipeline.output
     ep, index = g.episode, g.index
     frame = ep.frames[index]
-    goal_jpg = frame.data if frame.format == "jpeg" else encode(g.rgb, "jpeg", out.jpeg_quality)
+    cut = pipeline.goal.view is not None or pipeline.goal.size > 0  # g.rgb is the goal's view
+    copied = frame.format == "jpeg" and not cut
+    goal_jpg = frame.data if copied else encode(g.rgb, "jpeg", out.jpeg_quality)
     assert goal_jpg is not None
-    h, w = g.rgb.shape[:2]
+    h, w = g.frame_shape if cut else g.rgb.shape[:2]
     formats = sorted({f.format for f in ep.frames})
     image: dict[str, Any] = {
         "topic": _image_topic(ep, pipeline),
@@ -109,7 +116,10 @@ def sample_head(
             "index": int(index),
             "kind": goal.kind,
             "params": jsonable(goal.params),
-            "copied": frame.format == "jpeg",
+            "copied": copied,
+            # Only when set (so outputs without a view keep their bytes): the square of the frame
+            # the goal shows, and its side in pixels.
+            **({"view": list(pipeline.goal.view or (0.0, 0.0, 1.0)), "size": int(g.rgb.shape[0])} if cut else {}),
         },
         "seed": seed,
         "pipeline": pipeline.name,

@@ -56,3 +56,26 @@ def test_sketch_folder_by_scenario_name(scenario, tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "sketches" / f"{scenario.id}_01.png"), drawn)
     got = make_goal("dir", scenario, 0, _no_translator, tmp_path)
     assert got.shape == (64, 64, 3) and (got < 128).any()
+
+
+def test_goals_with_a_view_are_made_as_relabel_makes_them(scenario) -> None:
+    """A policy whose shards were relabelled with [goal] view gets its goals made from that
+    square at that size: T and Sobel on the cut-out, a drawing cut from the whole frame's."""
+    from sketchify.relabel.augment import goal_variants, view_crop
+
+    view, size = (0.25, 0.25, 0.5), 96
+    cut = view_crop(np.array(scenario.goal_image), view, size)
+    seen = []
+
+    def translate(image):
+        seen.append(image.shape)
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+    line = make_goal("line", scenario, 0, translate, view=view, size=size)
+    assert seen == [(96, 96, 3)]  # T saw the view at the set size
+    np.testing.assert_array_equal(line, goal_variants(cut, translate(cut))["line"])
+    np.testing.assert_array_equal(make_goal("image", scenario, 0, _no_translator, view=view, size=size), cut)
+    np.testing.assert_array_equal(make_goal("sobel", scenario, 0, _no_translator, view=view, size=size),
+                                  goal_variants(cut, None)["sobel"])
+    free = make_goal("freehand", scenario, 0, _no_translator, view=view, size=size)
+    np.testing.assert_array_equal(free, view_crop(make_goal("freehand", scenario, 0, _no_translator), view, size))

@@ -121,3 +121,26 @@ def test_missing_shards_are_one_line_errors(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(Exception, match=r"manifest"):
         find_shards([tmp_path / "empty"])
+
+
+def test_random_shift_moves_frames_and_goal_together(shards_dir):
+    """DrQ's shift: the window moves as a whole (early fusion stays aligned), edges repeated."""
+    from sketchify.policy.data import shifted
+
+    image = np.arange(5 * 5 * 3, dtype=np.uint8).reshape(5, 5, 3)
+    moved = shifted(image, (2, -1))  # right 2, up 1
+    assert np.array_equal(moved[0:4, 2:], image[1:5, 0:3])  # content moved
+    assert np.array_equal(moved[:, 0], moved[:, 1]) and np.array_equal(moved[4], moved[3])  # edges repeated
+    shards = find_shards([shards_dir])
+    sample = next(read_shard(shards[0]))
+    tok = _tokenizer(shards)
+    plain = make_window(sample, 7, tok, _cfg(random_crop=False, crop_scale=1.0), np.random.default_rng(2))
+    shift = make_window(sample, 7, tok, _cfg(random_crop=False, crop_scale=1.0, shift_px=3), np.random.default_rng(2))
+    rng = np.random.default_rng(2)
+    dx, dy = (int(v) for v in rng.integers(-3, 4, size=2))
+    assert (dx, dy) != (0, 0)
+    assert np.array_equal(shift["goal"], shifted(plain["goal"], (dx, dy)))
+    assert all(np.array_equal(s, shifted(p, (dx, dy))) for s, p in zip(shift["frames"], plain["frames"], strict=True))
+    # Without a shift the stream of draws is what it was before shifts existed.
+    again = make_window(sample, 7, tok, _cfg(random_crop=False, crop_scale=1.0), np.random.default_rng(2))
+    assert np.array_equal(again["frames"], plain["frames"])

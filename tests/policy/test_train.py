@@ -71,6 +71,32 @@ def test_resume_continues_the_same_run(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_weight_average_is_served_and_resume_replays_it(tmp_path):
+    """--ema: policy.safetensors holds the moving average (what eval runs), policy-raw the
+    weights trained; a run killed after its checkpoint and resumed ends with the same bytes in both."""
+    train(_small_run(tmp_path, "straight", ema=0.9, shift_px=2))
+
+    class Crash(Exception):
+        pass
+
+    def crash_at_6(step, _row):
+        if step == 6:
+            raise Crash
+
+    with pytest.raises(Crash):
+        train(_small_run(tmp_path, "resumed", ema=0.9, shift_px=2), on_step=crash_at_6)
+    train(_small_run(tmp_path, "resumed", ema=0.9, shift_px=2), resume=True)
+    for name in ("policy.safetensors", "policy-raw.safetensors"):
+        a = load_policy_checkpoint(tmp_path / "straight" / name).state_dict
+        b = load_policy_checkpoint(tmp_path / "resumed" / name).state_dict
+        assert all(torch.equal(a[k], b[k]) for k in a), name
+    served = load_policy_checkpoint(tmp_path / "straight" / "policy.safetensors").state_dict
+    raw = load_policy_checkpoint(tmp_path / "straight" / "policy-raw.safetensors").state_dict
+    assert any(not torch.equal(served[k], raw[k]) for k in served if served[k].is_floating_point())
+    with pytest.raises(PolicyError, match="ema"):
+        TrainConfig(shards=("x",), out="y", ema=1.0)
+
+
 def test_save_load_gives_identical_outputs_and_act_matches_the_window(tmp_path):
     torch.manual_seed(0)
     cfg = resolve_config("tiny", image_size=32, action_dim=3)
@@ -129,6 +155,8 @@ def test_cli_tiny_run_lowers_the_loss_and_writes_a_checkpoint(tmp_path, capsys):
     assert last < 0.8 * first
     ckpt = load_policy_checkpoint(out / "policy.safetensors")
     assert ckpt.step == 60 and ckpt.policy_config.goal == "sketch" and ckpt.action_tokenizer.dim == 4
+    # The shards' frames are 48 x 48 (the policy sees 64): eval renders at 48 unless told otherwise.
+    assert ckpt.data["frame_size"] == [48, 48] and ckpt.data["view"] == list(ckpt.policy_config.view)
     assert (out / "checkpoints" / "step-000030.safetensors").exists()
     curve = cv2.imread(str(out / "loss.png"))
     assert curve is not None and curve.shape[2] == 3 and (curve < 250).any()
