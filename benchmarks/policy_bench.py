@@ -134,6 +134,82 @@ def loader_windows_per_s(preset: str, shards: list[Path], workers: int, windows:
     return (windows // 8) * 8 / (time.perf_counter() - t)
 
 
+RECIPE = {"history": 1, "image_size": 80, "view": (0.28, 0.33, 0.62), "keypoints": 16, "crop_scale": 1.0,
+          "state_mean": (0.0,) * 9, "state_std": (1.0,) * 9}  # examples/recipe_move_near.sh's sim preset
+
+
+def recipe_step_shares(steps: int, batch: int = 16, compile_too: bool = False) -> None:
+    """The recipe's training step (one rank: batch 16, one thread, fp32, real data loader over
+    synthetic 128 px shards with the decoded-frame cache), timed part by part, and side by side
+    with variants of the same model and data: fused AdamW and torch.compile, each with its loss
+    after the same steps (a speed-up must not change what is learned)."""
+    from sketchify.policy.train import WeightAverage
+
+    cfg = resolve_config("sim", action_dim=ACTION_DIM, **RECIPE)
+    with tempfile.TemporaryDirectory() as tmp:
+        shards = sorted(_synthetic_shards(Path(tmp), 128, episodes=16, frames=40).glob("shard-*.tar"))
+        actions, names = action_statistics(shards)
+        tok = ActionTokenizer.fit(actions, names)
+        wcfg = WindowConfig("sketch", cfg.image_size, cfg.history, cfg.crop_scale, view=cfg.view,
+                            random_crop=False, shuffle_buffer=256, cache_mb=1024, chunk=cfg.chunk)
+        windows = iter(ShardWindows(shards, tok, wcfg))
+        batches = [collate(b) for b in _take(windows, batch, 16 * 40 // batch)]  # an epoch: the cache warm
+        batches = batches[: steps + 3] + [collate(b) for b in _take(windows, batch, steps + 3 - len(batches))]
+        # The loader's share, timed on its own: in training it runs in the same process, in turn.
+        data_s = _timed(lambda: collate([next(windows) for _ in range(batch)]), 10)
+
+        def run(variant: str) -> tuple[dict[str, float], float]:
+            torch.manual_seed(0)
+            net = PolicyNetwork(cfg).train()
+            opt = torch.optim.AdamW(net.parameters(), lr=1e-3, fused=variant == "fused AdamW")
+            model = torch.compile(net) if variant == "torch.compile" else net
+            average = WeightAverage(net, 0.999) if variant == "with --ema" else None
+            parts = dict.fromkeys(("encoder", "transformer", "loss", "backward", "optimizer"), 0.0)
+            for i, b in enumerate(batches):
+                state = torch.zeros(batch, cfg.history, 9)
+                t0 = time.perf_counter()
+                if variant == "torch.compile":
+                    logits = model(b["frames"], b["goal"], None, state)
+                    t1 = t2 = time.perf_counter()
+                else:
+                    tokens = net.encode(b["frames"], b["goal"], None, state)
+                    t1 = time.perf_counter()
+                    logits = net.decode(tokens)
+                    t2 = time.perf_counter()
+                loss, _, _ = token_loss(logits, b["tokens"], b["valid"], b["future"])
+                t3 = time.perf_counter()
+                opt.zero_grad()
+                loss.backward()
+                t4 = time.perf_counter()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+                opt.step()
+                if average is not None:
+                    average.update(net, i)
+                t5 = time.perf_counter()
+                if i >= 3:  # after warm-up (and compilation)
+                    for k, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+                        parts[k] += dt / steps
+            return parts, float(loss.detach())
+
+        print(f"\n[recipe] sim preset, {cfg.image_size}px, history 1, keypoints 16, state; batch {batch}, "
+              f"{torch.get_num_threads()} thread(s), fp32; {steps} timed steps")
+        base = None
+        for variant in ("today", "fused AdamW", "with --ema") + (("torch.compile",) if compile_too else ()):
+            t = time.perf_counter()
+            parts, loss = run(variant)
+            step_s = sum(parts.values()) + data_s
+            base = base or step_s
+            shares = ", ".join(f"{k} {v / step_s:.0%}" for k, v in parts.items() if v > 0)
+            print(f"  {variant:14s} {batch / step_s:6.1f} samples/s ({base / step_s:.2f}x today), "
+                  f"loss after {len(batches)} steps {loss:.4f}; data {data_s / step_s:.0%}, {shares}; "
+                  f"run {time.perf_counter() - t:.0f} s")
+
+
+def _take(it, batch: int, n: int):
+    for _ in range(n):
+        yield [next(it) for _ in range(batch)]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--presets", default="tiny,small", help="comma-separated presets (tiny,sim,small,rt1)")
@@ -144,12 +220,19 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2, help="DataLoader workers for the loader figure")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--image-size", type=int, default=0, help="input size for every preset (0: the preset's)")
+    p.add_argument("--recipe", action="store_true",
+                   help="only the recipe's training step: its parts' shares and the variants beside it")
+    p.add_argument("--compile", action="store_true",
+                   help="with --recipe: also torch.compile (its compilation takes minutes on 2 cores)")
     args = p.parse_args()
     global IMAGE_SIZE
     IMAGE_SIZE = args.image_size
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, device {args.device}, {torch.get_num_threads()} threads")
+    if args.recipe:
+        recipe_step_shares(max(args.steps, 20), compile_too=args.compile)
+        return
     for preset in args.presets.split(","):
         cfg = _config(preset)
         with torch.device("meta"):

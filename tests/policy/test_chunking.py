@@ -51,7 +51,7 @@ def test_chunked_policy_overfits_and_ensembles(tmp_path):
     shards = write_synthetic_shards(tmp_path / "shards", episodes=3, per_shard=1, size=32)
     cfg = TrainConfig(shards=(str(shards),), out=str(tmp_path / "run"), preset="tiny", image_size=32,
                       steps=150, batch_size=8, lr=3e-3, shuffle_buffer=64, checkpoint_every=1000,
-                      history=3, chunk=3)
+                      history=3, chunk=3, precision="fp32")  # fp32: the same score on every CPU
     train(cfg)
     policy = Policy.load(tmp_path / "run" / "policy.safetensors")
     assert policy.cfg.chunk == 3 and policy.cfg.history == 3

@@ -25,7 +25,7 @@ def test_two_cpu_ranks_train_one_policy(tmp_path):
     cmd = [TORCHRUN, "--standalone", "--nproc-per-node", "2", "-m", "sketchify", "train-policy",
            "--shards", str(shards), "--out", str(out), "--preset", "tiny", "--image-size", "32",
            "--steps", "200", "--batch-size", "4", "--lr", "3e-3", "--shuffle-buffer", "64",
-           "--checkpoint-every", "1000"]
+           "--checkpoint-every", "1000", "--precision", "fp32"]  # fp32: the same score on every CPU
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode == 0, done.stderr[-2000:]

@@ -62,7 +62,7 @@ def test_policy_trained_with_smoothed_targets_overfits(tmp_path):
     shards = write_synthetic_shards(tmp_path / "shards", episodes=3, per_shard=1, size=32)
     cfg = TrainConfig(shards=(str(shards),), out=str(tmp_path / "run"), preset="tiny", image_size=32,
                       steps=150, batch_size=8, lr=3e-3, shuffle_buffer=64, checkpoint_every=1000,
-                      label_sigma=2.0)
+                      label_sigma=2.0, precision="fp32")  # fp32: the same score on every CPU
     train(cfg)
     policy = Policy.load(tmp_path / "run" / "policy.safetensors")
     assert token_accuracy(policy, shards) > 0.8

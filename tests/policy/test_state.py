@@ -29,7 +29,7 @@ def _train(tmp_path, shards, state: bool):
     out = tmp_path / ("with" if state else "without")
     cfg = TrainConfig(shards=(str(shards),), out=str(out), preset="tiny", image_size=32, steps=120,
                       batch_size=16, lr=3e-3, shuffle_buffer=64, checkpoint_every=1000, history=1,
-                      state=state)
+                      state=state, precision="fp32")  # fp32: the same score on every CPU
     train(cfg)
     return Policy.load(out / "policy.safetensors")
 
@@ -57,7 +57,10 @@ def test_a_policy_with_state_learns_what_only_the_state_tells(tmp_path):
     np.testing.assert_allclose(with_state.cfg.state_mean, data.mean(0), rtol=1e-6)
     np.testing.assert_allclose(with_state.cfg.state_std, data.std(0), rtol=1e-6)
     assert _x_accuracy(with_state, samples) >= 0.9
-    assert _x_accuracy(without, samples) <= 0.75  # the frames say nothing: about chance
+    # Without the state every input is the same frame and sketch, so the policy acts the same at
+    # every step and scores the share of steps with its sign: at most max(p, 1 - p) = 0.54 of
+    # these seeded episodes' steps on any CPU, below the bound.
+    assert _x_accuracy(without, samples) <= 0.75
 
 
 def test_a_state_policy_refuses_to_act_without_the_state(tmp_path):

@@ -30,7 +30,8 @@ def _rows(path):
 def test_tiny_policy_overfits_a_handful_of_episodes(tmp_path):
     shards = write_synthetic_shards(tmp_path / "shards", episodes=3, per_shard=1, size=32)
     cfg = TrainConfig(shards=(str(shards),), out=str(tmp_path / "run"), preset="tiny", image_size=32,
-                      steps=150, batch_size=8, lr=3e-3, shuffle_buffer=64, checkpoint_every=1000)
+                      steps=150, batch_size=8, lr=3e-3, shuffle_buffer=64, checkpoint_every=1000,
+                      precision="fp32")  # fp32: the same score on every CPU
     result = train(cfg)
     assert result.rows[0]["loss"] > 5.0  # ln(256) = 5.5: chance at the start
     policy = Policy.load(tmp_path / "run" / "policy.safetensors")
