@@ -70,7 +70,7 @@ def _policies(lay: Layout) -> dict[str, Any]:
         path = lay.policy(g)
         ckpt = load_policy_checkpoint(path)
         out[g] = {"path": str(path.relative_to(lay.out)), "sha256": _sha256(path), "step": ckpt.step,
-                  "data": dict(getattr(ckpt, "data", {}) or {})}
+                  "data": ckpt.data}
     return out
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-
 from eval.conftest import save_tiny_checkpoint
+
 from sketchify.eval.comparisons import comparisons
 from sketchify.eval.metrics import summarize
 from sketchify.study.config import SIZES, StudyConfig
