@@ -286,7 +286,7 @@ def build(cfg: StudyConfig, stages: list[dict[str, Any]]) -> dict[str, Any]:
         "config": cfg.to_dict(),
         "machine": _machine(cfg),
         "stages": [{k: s[k] for k in ("stage", "wall_s", "rc", "resumed", "skipped")}
-                   | {"minutes": round(s["wall_s"] / 60, 2)} for s in stages],
+                   | {"minutes": round(s["wall_s"] / 60, 2), "cpu_s": s.get("cpu_s")} for s in stages],
         "total_minutes": round(sum(s["wall_s"] for s in stages) / 60, 2),
         "policies": _policies(lay),
         "evals": evals,
@@ -327,8 +327,9 @@ def report_markdown(study: dict[str, Any]) -> str:
         "the moved objects rest released. Every comparison is paired on the same scenarios: the mean "
         "per-scenario difference a - b with its 95% bootstrap interval (docs/study.md).",
         "",
-        "| stage | minutes | |", "|---|---|---|",
-        *[f"| {s['stage']} | {s['minutes']:.1f} | {'skipped (done before)' if s['skipped'] else 'resumed' if s['resumed'] else ''} |"
+        "| stage | minutes | CPU s | |", "|---|---|---|---|",
+        *[f"| {s['stage']} | {s['minutes']:.1f} | {_fmt(s['cpu_s'], 0)} | "
+          f"{'skipped (done before)' if s['skipped'] else 'resumed' if s['resumed'] else ''} |"
           for s in study["stages"]],
         "",
         "| policy | checkpoint | step | sha256 |", "|---|---|---|---|",

@@ -14,7 +14,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import resource
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -136,6 +138,25 @@ def _command(stage: Stage, resume: bool) -> list[str]:
     return [sys.executable, "-m", "sketchify", *argv]
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) of the finished child processes so far: with the machine shared,
+    a stage's CPU time says more about its cost than its wall time."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _term_with_parent() -> None:
+    """In the stage's process: SIGTERM it when the study dies (even by kill -9), so that a killed
+    study leaves no training or eval running beside the one its rerun starts. torchrun and eval
+    end their own workers on it."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:  # not Linux: the stage outlives a killed study
+        return
+
+
 def _read_marker(path: Path) -> dict[str, Any] | None:
     try:
         return json.loads(path.read_text())
@@ -173,17 +194,18 @@ def _run(stage: Stage, key: str, resume: bool, lay: Layout) -> dict[str, Any]:
     logs.mkdir(parents=True, exist_ok=True)
     log_path = logs / f"{stage.name}.log"
     env = {**os.environ, "OMP_NUM_THREADS": "1"} if stage.ranks > 1 else None
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), _children_cpu_s()
     with log_path.open("ab") as log:
         # The stage's own output goes to its log, so that a failure can be read there.
         rc = subprocess.run(_command(stage, resume), stdout=log, stderr=subprocess.STDOUT, env=env,
-                            check=False).returncode
-    wall = time.perf_counter() - t
+                            check=False, preexec_fn=_term_with_parent).returncode
+    wall, cpu = time.perf_counter() - t, _children_cpu_s() - cpu
     if rc not in OK_CODES:
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
         raise StudyError(f"stage {stage.name} failed (exit {rc}; log {log_path}): {tail[0][:300]}")
     record = {"stage": stage.name, "key": key, "command": list(stage.argv), "ranks": stage.ranks,
-              "rc": rc, "wall_s": round(wall, 1), "resumed": resume, "log": str(log_path)}
+              "rc": rc, "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "resumed": resume,
+              "log": str(log_path)}
     path = lay.marker(stage.name)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, (json.dumps(record, indent=1) + "\n").encode())
