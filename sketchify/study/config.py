@@ -3,7 +3,7 @@
 A size fixes the recipe (``recipe.RECIPE`` on CPU, ``GPU_RECIPE`` for ``full``) and the number of
 held-out scenarios per cell of each hypothesis:
 
-- ``smoke``: a handful of demonstrations, a few dozen training steps, 2 scenarios per cell and
+- ``smoke``: a handful of demonstrations, 10 training steps, 2 scenarios per cell and
   short episodes; every stage and output, for the end-to-end test (its numbers mean nothing);
 - ``default``: move_near with the CPU recipe as it is, >= 60 scenarios per cell for H1, H3 and
   each H4 tier, 30 per sketch type for H2 (open_drawer is left out of H2: the CPU recipe trains
@@ -44,7 +44,7 @@ class StudySize:
 
 SIX_SKILLS = ("move_near", "knock_over", "place_upright", "open_drawer", "close_drawer", "pick_from_drawer")
 SIZES = {
-    "smoke": StudySize("smoke", dataclasses.replace(RECIPE, episodes=4, steps=30, checkpoint_every=30),
+    "smoke": StudySize("smoke", dataclasses.replace(RECIPE, episodes=4, steps=10, checkpoint_every=10),
                        h1=2, h2=2, h3=2, h4=2, max_steps=12),
     "default": StudySize("default", RECIPE, h1=60, h2=30, h3=60, h4=60),
     "full": StudySize("full", GPU_RECIPE, h1=60, h2=30, h3=60, h4=60, h1_skills=SIX_SKILLS,

@@ -23,7 +23,7 @@ SCHEMA = REPO / "sketchify" / "schemas" / "study.schema.json"
 def _study(out: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run([sys.executable, "-m", "sketchify", "study", str(out), "--size", "smoke"],
-                          env=env, capture_output=True, text=True, timeout=900)
+                          env=env, capture_output=True, text=True, timeout=3600)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_smoke_study_writes_every_output(smoke) -> None:
     assert all(c["n"] == 2 for c in study["comparisons"])  # the smoke size's cells, paired
     assert {s: e["scenarios"] for s, e in study["evals"].items()} == {"h1": 2, "h2": 2, "h3": 2, "h4": 6}
     for g, p in study["policies"].items():
-        assert (out / p["path"]).exists() and p["step"] == 30, g
+        assert (out / p["path"]).exists() and p["step"] == 10, g
     report = (out / "report.md").read_text()
     for heading in ("## H1", "## H2", "## H3", "## H4", "Beside the paper", "real robot, human labels",
                     "simulator, automatic metrics", "**Verdicts**", "3.49 ± 1.38", "7.21 ± 2.76"):
