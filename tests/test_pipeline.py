@@ -44,3 +44,5 @@ def test_recipe_pipeline_maps_sim_recordings_as_sim_toml_does():
         assert getattr(recipe, section) == getattr(sim, section), section
     assert recipe.goal.mix["line"] > sim.goal.mix["line"] and "color" not in recipe.goal.mix
     assert recipe.augment.affine_p == recipe.augment.perspective_p == recipe.augment.stroke_p == 0.0
+    # The goal is made from the recipe policy's --view (examples/recipe_move_near.sh), at T's size.
+    assert recipe.goal.view == (0.28, 0.33, 0.62) and recipe.goal.size == 256 and sim.goal.view is None
