@@ -14,6 +14,10 @@ from typing import Any
 from sketchify.policy.errors import PolicyError
 
 GOAL_MODALITIES = ("sketch", "image", "language")
+# Language goals' instruction encoders (policy/instruction.py): "transformer" keeps word order,
+# "bag" (a mean of word vectors) is the encoder of checkpoints saved before this choice existed.
+INSTRUCTION_ENCODERS = ("transformer", "bag")
+INSTRUCTION_HEADS = 4  # the transformer encoder's attention heads
 
 # EfficientNet variant -> (width multiplier, depth multiplier, native resolution) (Tan & Le 2019).
 EFFICIENTNET_VARIANTS: dict[str, tuple[float, float, int]] = {
@@ -62,9 +66,12 @@ class PolicyConfig:
     # statistics come from the data (like action_dim); empty: no state input.
     state_mean: tuple[float, ...] = ()
     state_std: tuple[float, ...] = ()
-    instruction_buckets: int = 4096  # hashed bag-of-words vocabulary (language goals)
+    instruction_buckets: int = 4096  # hashed word vocabulary (language goals)
     instruction_dim: int = 512  # FiLM conditioning width (language goals)
     instruction_words: int = 32  # words kept per instruction
+    # "transformer" (word order and binding) | "bag" (mean of word vectors, order-blind). A
+    # config stored without this key is a bag-of-words policy (from_dict).
+    instruction_encoder: str = "transformer"
 
     def __post_init__(self) -> None:
         if self.goal not in GOAL_MODALITIES:
@@ -80,6 +87,12 @@ class PolicyConfig:
                     "chunk"):
             if getattr(self, key) < 1:
                 _fail(key, getattr(self, key), "must be at least 1")
+        if self.instruction_encoder not in INSTRUCTION_ENCODERS:
+            _fail("instruction_encoder", self.instruction_encoder, f"must be one of {', '.join(INSTRUCTION_ENCODERS)}")
+        transformer = self.goal == "language" and self.instruction_encoder == "transformer"
+        if transformer and self.instruction_dim % INSTRUCTION_HEADS:
+            _fail("instruction_dim", self.instruction_dim,
+                  f"must be divisible by the transformer encoder's {INSTRUCTION_HEADS} heads")
         if self.output_stride not in (8, 16, 32):
             _fail("output_stride", self.output_stride, "must be 8, 16 or 32")
         if self.d_model % self.heads:
@@ -127,7 +140,8 @@ class PolicyConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             _fail(unknown[0], data[unknown[0]], "unknown key")
-        return cls(**data)
+        # Configs saved before instruction_encoder existed had the bag-of-words encoder.
+        return cls(**{"instruction_encoder": "bag", **data})
 
 
 def efficientnet(variant: str) -> dict[str, float]:

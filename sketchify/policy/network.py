@@ -14,7 +14,7 @@ from torch import nn
 from sketchify.policy.config import PolicyConfig
 from sketchify.policy.efficientnet import EfficientNet
 from sketchify.policy.errors import PolicyError
-from sketchify.policy.instruction import InstructionEmbedding
+from sketchify.policy.instruction import INSTRUCTION_ENCODERS
 from sketchify.policy.keypoints import KeypointToken
 from sketchify.policy.token_learner import TokenLearner
 from sketchify.policy.transformer import DecoderTransformer, rt1_attention_mask
@@ -44,7 +44,9 @@ class PolicyNetwork(nn.Module):
         self.cfg = cfg
         language = cfg.goal == "language"
         self.instruction = (
-            InstructionEmbedding(cfg.instruction_buckets, cfg.instruction_dim) if language else None
+            INSTRUCTION_ENCODERS[cfg.instruction_encoder](
+                cfg.instruction_buckets, cfg.instruction_dim, cfg.instruction_words
+            ) if language else None
         )
         self.efficientnet = EfficientNet(
             cfg.width_mult, cfg.depth_mult, cfg.stem_channels,
