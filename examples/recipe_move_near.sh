@@ -36,7 +36,7 @@ workers="${WORKERS:-2}"
 wide="${WIDE_START:-0.4}"
 near="${NEAR_START:-0}"
 carry="${CARRY_START:-0.2}"
-eval_episodes="${EVAL_EPISODES:-20}"
+eval_episodes="${EVAL_EPISODES:-40}"
 mkdir -p "$out"
 start=$SECONDS
 stage() { echo "== $1 ($(( SECONDS - start )) s so far)" >&2; }
@@ -56,11 +56,11 @@ OMP_NUM_THREADS=1 torchrun --standalone --nproc-per-node "$workers" -m sketchify
     --shards "$out/shards" --out "$out/policy" --preset sim --history 1 --state --crop-scale 1.0 \
     --image-size 80 --view 0.28,0.33,0.62 --keypoints 16 --precision fp32 \
     --batch-size $(( 32 / workers )) --lr 2e-3 --shuffle-buffer 50000 --steps "$steps" \
-    --checkpoint-every 500 --seed 0
+    --ema 0.999 --shift-px 2 --checkpoint-every 500 --seed 0
 
 stage "4/4 eval: $eval_episodes held-out move_near scenes, policy and baselines"
 code=0
 sketchify eval --policy "$out/policy/policy.safetensors" --suite h1 --skills move_near \
-    --episodes "$eval_episodes" --image-size 128 --workers "$workers" --seed 0 --out "$out/eval" || code=$?
+    --episodes "$eval_episodes" --workers "$workers" --seed 0 --out "$out/eval" || code=$?
 stage "done: policy at $out/policy/policy.safetensors, report at $out/eval/report.md"
 exit "$code"

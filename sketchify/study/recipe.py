@@ -49,6 +49,10 @@ class Recipe:
     steps: int = 7000
     checkpoint_every: int = 500
     train_seed: int = 0
+    # Polyak averaging of the weights and DrQ's random shift (docs/experiments/sketch-policy.md:
+    # 27/60 against 22/60 on held-out scenes, final distance 0.48x noop's against 0.62x).
+    ema: float = 0.999
+    shift_px: int = 2
     device: str = "cpu"
     # One single-threaded training process per core (torchrun, gloo) on CPU: for a network this
     # small a second process buys ~1.5x the samples per second, a second thread little.
@@ -100,6 +104,10 @@ class Recipe:
             argv += ["--crop-scale", str(self.crop_scale)]
         if self.view is not None:
             argv += ["--view", ",".join(str(v) for v in self.view)]
+        if self.ema:
+            argv += ["--ema", str(self.ema)]
+        if self.shift_px:
+            argv += ["--shift-px", str(self.shift_px)]
         return argv
 
 
@@ -110,5 +118,6 @@ GPU_RECIPE = Recipe(
     task="all", episodes=1200, noise=0.01, wide_start=0.0, near_start=0.0, carry_start=0.0,
     pipeline="pipelines/sim.toml", preset="small", history=0, state=False, crop_scale=0.0,
     image_size=128, view=None, keypoints=16, chunk=4, precision="auto", batch_size=0,
-    lr=0.0, shuffle_buffer=512, steps=30_000, checkpoint_every=2000, device="cuda", ranks=1,
+    lr=0.0, shuffle_buffer=512, steps=30_000, checkpoint_every=2000, ema=0.0, shift_px=0, device="cuda",
+    ranks=1,
 )
