@@ -41,13 +41,13 @@ import cv2
 import numpy as np
 import torch
 
+from sketchify.translate.backends.engine import supports
 from sketchify.translate.checkpoints import (
     PreprocessConfig,
     TranslatorCheckpoint,
     load_translator,
     save_translator,
 )
-from sketchify.translate.engine import supports
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.precisions import cpu_features
 from sketchify.translate.resample import resize_bicubic
@@ -234,7 +234,7 @@ def main() -> None:
         f"AMX/AVX512-BF16: {fast_bf16}; load average {os.getloadavg()[0]:.1f}"
     )
     print('"naive" = the PhotoSketch loop built from our own generator and resampler')
-    from sketchify.translate import native
+    from sketchify.translate.backends import native
 
     k = native.kernels(8)
     kind = "torch"

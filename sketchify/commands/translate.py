@@ -272,7 +272,7 @@ _KERNELS = {"engine": "native engine", "native": "native trunk", "torch": "torch
 def _load(args: argparse.Namespace):
     """T without torch where the engine runs it (``fast`` on CPU, our ResNet checkpoints: the
     same bits, ~1 s less start-up), else ``Translator``."""
-    from sketchify.translate.engine import NativeTranslator
+    from sketchify.translate.backends.engine import NativeTranslator
 
     how = {"precision": args.precision, "device": args.device, "batch_size": args.batch_size,
            "num_threads": args.threads, "resize": args.resize}  # fmt: skip

@@ -35,6 +35,7 @@ from torch import nn
 
 from sketchify.translate.configs import (  # torch-free; PreprocessConfig re-exported
     PreprocessConfig,
+    TranslatorConfig,
     is_safetensors,
     parse_header,
     translator_config,
@@ -68,7 +69,7 @@ class TranslatorCheckpoint:
     extra: dict[str, torch.Tensor] = field(default_factory=dict)
     source_format: str = "sketchify"  # "sketchify" | "photosketch" | "pix2pix"
 
-    def config(self) -> dict[str, Any]:
+    def config(self) -> TranslatorConfig:
         return translator_config(self.generator, self.preprocess, self.training)
 
     def build(self, copy: bool = True) -> nn.Module:

@@ -13,7 +13,7 @@ import struct
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from sketchify.translate.errors import TranslatorError
 
@@ -27,6 +27,43 @@ def _strict(cls: Any, data: Mapping[str, Any], what: str) -> Any:
     if unknown:
         raise TranslatorError(f"unknown {what} {unknown[0]!r}")
     return cls(**data)
+
+class GeneratorDict(TypedDict):
+    """``GeneratorConfig`` as outputs record it (``to_dict``)."""
+
+    arch: str
+    ngf: int
+    norm: str
+    input_nc: int
+    output_nc: int
+    use_dropout: bool
+
+
+class PreprocessDict(TypedDict):
+    load_size: int
+    resize: str
+
+
+class InferenceDict(TypedDict):
+    """What ran the network: the resolved precision (never ``auto``) and the device."""
+
+    precision: str
+    device: str
+
+
+class _TranslatorConfigBase(TypedDict):
+    kind: str  # "translator"
+    generator: GeneratorDict
+    preprocess: PreprocessDict
+    training: dict[str, Any]  # free-form: finetune-gan's or distill's run config
+
+
+class TranslatorConfig(_TranslatorConfigBase, total=False):
+    """A translator's config as the manifest, checkpoints and metrics record it;
+    ``inference`` where a loaded translator reports it (``Translator.config``)."""
+
+    inference: InferenceDict
+
 
 NORMS = ("batch", "instance", "none")
 RESNET_BLOCKS = {"resnet_9blocks": 9, "resnet_6blocks": 6}
@@ -66,8 +103,8 @@ class GeneratorConfig:
                 f"generator use_dropout must be true or false, not {self.use_dropout!r}"
             )
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    def to_dict(self) -> GeneratorDict:
+        return GeneratorDict(**asdict(self))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
@@ -165,17 +202,17 @@ def parse_header(
 
 def translator_config(
     generator: GeneratorConfig, preprocess: PreprocessConfig, training: Mapping[str, Any]
-) -> dict[str, Any]:
+) -> TranslatorConfig:
     """A translator checkpoint's config, as outputs record it (``TranslatorCheckpoint.config``)."""
     return {
         "kind": "translator",
         "generator": generator.to_dict(),
-        "preprocess": asdict(preprocess),
-        "training": training,
+        "preprocess": PreprocessDict(**asdict(preprocess)),
+        "training": dict(training),
     }
 
 
-def describe_checkpoint(path: str | Path) -> dict[str, Any] | None:
+def describe_checkpoint(path: str | Path) -> TranslatorConfig | None:
     """``TranslatorCheckpoint.config()`` of one of our checkpoints, from its header alone; None
     where only a full load can tell (legacy files, bare weights, bad metadata)."""
     metadata = read_metadata(path)

@@ -40,9 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sketchify.pools import usable_cores as available_cores  # translate's name for it
-from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
-from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
-from sketchify.translate.engine import (
+from sketchify.translate.backends.engine import (
     ResnetEngine,
     as_rgb,
     normalized,
@@ -50,13 +48,15 @@ from sketchify.translate.engine import (
     supports,
     to_uint8,
 )
+from sketchify.translate.backends.native import Kernels, kernels
+from sketchify.translate.backends.trunk import FusedResnetTrunk, NativeNorm, fusable
+from sketchify.translate.backends.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
+from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
+from sketchify.translate.configs import DEFAULT_CHECKPOINT, TranslatorConfig, translatable
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
-from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import pass_order, resize_bicubic
-from sketchify.translate.trunk import FusedResnetTrunk, NativeNorm, fusable
-from sketchify.translate.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
 
 Step = Callable[[torch.Tensor], torch.Tensor]
 
@@ -367,7 +367,7 @@ class Translator:
         return self.checkpoint.sha256
 
     @property
-    def config(self) -> dict[str, Any]:
+    def config(self) -> TranslatorConfig:
         cfg = self.checkpoint.config()
         cfg["inference"] = {"precision": self.precision, "device": str(self.device)}
         return cfg

@@ -8,18 +8,19 @@ import sys
 import numpy as np
 import pytest
 import torch
+from native_required import kernels8  # noqa: F401  (a fixture)
 from torch.nn import functional as F
 
-from sketchify.translate import engine, native
+from sketchify.translate.backends import engine, native
+from sketchify.translate.backends.engine import NativeTranslator, ResnetEngine, normalized, supports
 from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-from sketchify.translate.engine import NativeTranslator, ResnetEngine, normalized, supports
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
 
 K = native.kernels(8)
-needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler for the native kernels")
-pytestmark = needs_compiler
+# fails (never skips) where the kernels should build and do not (native_required.py)
+pytestmark = pytest.mark.usefixtures("kernels8")
 
 
 def _net(norm: str = "batch", ngf: int = 16, dropout: bool = False, blocks: str = "resnet_6blocks"):
@@ -124,7 +125,7 @@ def test_few_output_conv_folds_its_reflection_padding(k, w):
 
 
 def test_winograd_filters_are_float64_rounded_once():
-    from sketchify.translate.winograd import transformed_filters
+    from sketchify.translate.backends.winograd import transformed_filters
 
     w = torch.randn(2 * K.panel, 24, 3, 3)
     for panel in (K.panel, None):

@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import torch
+from native_required import kernels8, require_native  # noqa: F401  (a fixture)
 from small_translator import checkpoint, photos
 from torch.nn import functional as F
 
-from sketchify.translate import native
+from sketchify.translate.backends import native
+from sketchify.translate.backends.trunk import FusedResnetTrunk, fusable
+from sketchify.translate.backends.winograd import WinogradConv3x3, transformed_filters
 from sketchify.translate.generators import ResnetBlock
 from sketchify.translate.translator import Translator, _compile, _run
-from sketchify.translate.trunk import FusedResnetTrunk, fusable
-from sketchify.translate.winograd import WinogradConv3x3, transformed_filters
 
 K = native.kernels(8)
-needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler: the torch path runs")
+# every test that runs the kernels fails (never skips) where they should build and do not
+needs_compiler = pytest.mark.usefixtures("kernels8")
 # both vector widths on any machine (16 lanes compile to two 8-lane ops without AVX-512)
 WIDTHS = {w: native._load(8, width=w) for w in (8, 16)} if K is not None else {}
 
@@ -224,21 +228,84 @@ def test_translator_fast_runs_the_native_trunk_and_says_so(monkeypatch):
         assert max(d.max() for d in diffs) <= 2 and np.mean([d.mean() for d in diffs]) <= 0.05
 
 
-def test_no_compiler_or_a_failed_build_means_the_torch_path(monkeypatch, tmp_path):
+def _fallback_lines(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if "native kernels" in r.getMessage()]
+
+
+def test_no_compiler_means_the_torch_path_in_one_log_line(monkeypatch, tmp_path, caplog):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    monkeypatch.setattr(native, "_compiler", lambda: None)
+    monkeypatch.setattr(native, "compiler", lambda: None)
     native.kernels.cache_clear()
     try:
-        assert native.kernels(8) is None
-        native.kernels.cache_clear()
-        broken = tmp_path / "cc"  # answers --version, fails to compile
-        broken.write_text('#!/bin/sh\n[ "$1" = --version ] && echo fake-cc && exit 0\nexit 1\n')
-        broken.chmod(0o755)
-        monkeypatch.setattr(native, "_compiler", lambda: str(broken))
-        assert native.kernels(8) is None
-        assert list((tmp_path / "sketchify" / "native").glob("*.so")) == []  # nothing half-built
+        with caplog.at_level(logging.WARNING, logger="sketchify"):
+            assert native.kernels(8) is None
+            assert native.kernels(8) is None  # asked again: no second line
+        (line,) = _fallback_lines(caplog)
+        assert "no C compiler" in line and "torch fast path runs instead" in line
+        assert "no C compiler" in native.unavailable(8)
+        monkeypatch.delenv("CI", raising=False)
+        with pytest.raises(pytest.skip.Exception):  # no compiler at all, not CI: a skip
+            require_native(8)
+        monkeypatch.setenv("CI", "true")
+        with pytest.raises(pytest.fail.Exception, match="no C compiler"):  # under CI: a failure
+            require_native(8)
     finally:
         native.kernels.cache_clear()
+
+
+def test_a_failed_build_is_one_log_line_and_fails_the_native_tests(monkeypatch, tmp_path, caplog):
+    """A syntax error in the shipped C: the kernels are None, one line names the compiler's
+    error and the torch path, and the native tests fail (with a compiler, never a skip)."""
+    if native.compiler() is None:
+        require_native(8)  # skips (or fails under CI): this needs a compiler to break a build
+    csrc = tmp_path / "csrc"
+    csrc.mkdir()
+    for name in native.SHIPPED:
+        (csrc / name).write_text((native.CSRC / name).read_text())
+    with open(csrc / "kernels.c", "a") as fh:
+        fh.write("\nvoid broken(void) { int x = ; }\n")
+    monkeypatch.setattr(native, "CSRC", csrc)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    native.kernels.cache_clear()
+    try:
+        with caplog.at_level(logging.WARNING, logger="sketchify"):
+            assert native.kernels(8) is None
+        (line,) = _fallback_lines(caplog)
+        assert "failed (exit" in line and "kernels.c:" in line and "error" in line
+        assert str(tmp_path) not in line  # the build's temporary folder is cut off
+        assert line.endswith("the torch fast path runs instead")
+        assert list((tmp_path / "sketchify" / "native").glob("*.so")) == []  # nothing half-built
+        monkeypatch.delenv("CI", raising=False)
+        with pytest.raises(pytest.fail.Exception, match=r"did not build.*kernels\.c"):
+            require_native(8)
+    finally:
+        native.kernels.cache_clear()
+
+
+def test_a_warning_fails_the_build(monkeypatch, tmp_path):
+    """-Wall -Werror: an unused variable is a failed build, not a library."""
+    if native.compiler() is None:
+        require_native(8)
+    csrc = tmp_path / "csrc"
+    csrc.mkdir()
+    for name in native.SHIPPED:
+        (csrc / name).write_text((native.CSRC / name).read_text())
+    with open(csrc / "kernels.c", "a") as fh:
+        fh.write("\nint unused_variable(void) { int x; return 0; }\n")
+    monkeypatch.setattr(native, "CSRC", csrc)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    with pytest.raises(native.BuildError, match="unused"):
+        native._load(8)
+
+
+def test_a_compiler_that_fails_is_named(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    broken = tmp_path / "cc"  # fails to compile, with one line of its own
+    broken.write_text('#!/bin/sh\necho "cc: fatal error: out of licences" >&2\nexit 4\n')
+    broken.chmod(0o755)
+    monkeypatch.setattr(native, "compiler", lambda: str(broken))
+    with pytest.raises(native.BuildError, match=r"failed \(exit 4\): cc: fatal error: out of"):
+        native._load(8)
 
 
 @needs_compiler
@@ -256,8 +323,8 @@ def test_kernels_are_built_once_into_the_cache(monkeypatch, tmp_path):
 @pytest.mark.parametrize("width", [8, 16])
 @pytest.mark.parametrize(("kind", "relu"), [("batch", True), ("instance", False)])
 def test_native_norm_equals_group_norm(kind, relu, width):
+    from sketchify.translate.backends.trunk import NativeNorm
     from sketchify.translate.translator import _SampleNorm
-    from sketchify.translate.trunk import NativeNorm
 
     gen = torch.Generator().manual_seed(8)
     c = 32
@@ -287,7 +354,7 @@ def test_native_norm_equals_group_norm(kind, relu, width):
 @needs_compiler
 @pytest.mark.parametrize(("cout", "k", "pad"), [(1, 7, 3), (3, 3, 1), (2, 5, 4)])
 def test_tap_conv_folds_the_reflection_padding(cout, k, pad):
-    from sketchify.translate.winograd import TapConv
+    from sketchify.translate.backends.winograd import TapConv
 
     gen = torch.Generator().manual_seed(k)
     x = torch.randn(2, 16, 11, 14, generator=gen).contiguous(memory_format=torch.channels_last)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from sketchify.cli import main
-from sketchify.translate import native
+from sketchify.translate.backends import native
 from sketchify.translate.checkpoints import load_translator
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
@@ -166,7 +166,7 @@ def test_the_process_exits_fast_with_its_code_its_output_and_its_files(tmp_path)
 
 def _kernels(ngf: int) -> str:
     """What a fast run of the tiny translator names in its provenance on this machine."""
-    from sketchify.translate.engine import supports
+    from sketchify.translate.backends.engine import supports
 
     k = native.kernels(8)
     if k is None:

@@ -9,9 +9,9 @@ from cpu_fixtures import CPUS, fake_cpu
 from small_translator import checkpoint, photos
 from torch.nn import functional as F
 
-from sketchify.translate import native
+from sketchify.translate.backends import native
+from sketchify.translate.backends.winograd import TapConv, WinogradConv3x3, matrices
 from sketchify.translate.translator import Translator
-from sketchify.translate.winograd import TapConv, WinogradConv3x3, matrices
 
 # fp32 Winograd error relative to the output's largest magnitude (measured: ~3e-6 for F(4x4)
 # on 256 channels); a wrong transform or a misplaced tile is off by O(1)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from sketchify.translate.toomcook import DEFAULT_TILE, POINTS, R, matrices
+from sketchify.translate.backends.toomcook import DEFAULT_TILE, POINTS, R, matrices
 
 __all__ = ["DEFAULT_TILE", "POINTS", "R", "TapConv", "WinogradConv3x3", "matrices", "transformed_filters"]
 

@@ -31,11 +31,14 @@ from typing import Any
 import numpy as np
 
 from sketchify.pools import usable_cores
+from sketchify.translate.backends.native import Kernels, kernels
+from sketchify.translate.backends.toomcook import DEFAULT_TILE, matrices
 from sketchify.translate.configs import (
     DEFAULT_CHECKPOINT,
     RESNET_BLOCKS,
     GeneratorConfig,
     PreprocessConfig,
+    TranslatorConfig,
     translatable,
     translator_config,
 )
@@ -46,9 +49,7 @@ from sketchify.translate.layouts import (
     _normalize_keys,
     infer_generator_config,
 )
-from sketchify.translate.native import Kernels, kernels
 from sketchify.translate.resample import pass_order, resize_bicubic
-from sketchify.translate.toomcook import DEFAULT_TILE, matrices
 
 
 def _ptr(a: np.ndarray | None) -> int | None:
@@ -536,7 +537,7 @@ class _Checkpoint:
     preprocess: PreprocessConfig
     training: dict[str, Any]
 
-    def config(self) -> dict[str, Any]:
+    def config(self) -> TranslatorConfig:
         return translator_config(self.generator, self.preprocess, self.training)
 
 
@@ -596,7 +597,7 @@ class NativeTranslator:
         return self.checkpoint.sha256
 
     @property
-    def config(self) -> dict[str, Any]:
+    def config(self) -> TranslatorConfig:
         cfg = self.checkpoint.config()
         cfg["inference"] = {"precision": self.precision, "device": "cpu"}
         return cfg

@@ -21,11 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from sketchify.translate.engine import Norm, Trunk, TrunkBlock, TrunkConv, per_thread
+from sketchify.translate.backends.engine import Norm, Trunk, TrunkBlock, TrunkConv, per_thread
+from sketchify.translate.backends.native import Kernels
+from sketchify.translate.backends.toomcook import DEFAULT_TILE
+from sketchify.translate.backends.winograd import transformed_filters
 from sketchify.translate.generators import ResnetBlock
-from sketchify.translate.native import Kernels
-from sketchify.translate.toomcook import DEFAULT_TILE
-from sketchify.translate.winograd import transformed_filters
 
 
 def _as64(t: torch.Tensor | None) -> np.ndarray | None:
