@@ -293,6 +293,7 @@ class Translator:
         batch_size: int = 8,
         num_threads: int | None = None,
         per_image_forward: bool | None = None,
+        native_kernels: bool = True,
     ) -> None:
         if batch_size < 1:
             raise TranslatorError(f"batch_size must be >= 1, not {batch_size}")
@@ -312,7 +313,8 @@ class Translator:
             torch.set_num_threads(self.threads)
         self.dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         fast_cpu = self.precision == "fast" and self.device.type == "cpu"
-        self.native = kernels(DEFAULT_TILE) if fast_cpu else None
+        # native_kernels=False: plain torch (``--backend torch``), the reference the others match
+        self.native = kernels(DEFAULT_TILE) if fast_cpu and native_kernels else None
         # every layer on the native kernels where they can run this generator (engine.py; the
         # same bits as NativeTranslator, which runs it without torch), else the torch steps
         self._engine = None
@@ -341,10 +343,12 @@ class Translator:
         config: GeneratorConfig | None = None,
         per_image_forward: bool | None = None,
         resize: str | None = None,
+        native_kernels: bool = True,
     ) -> Translator:
         """Load ours (.safetensors) or a legacy .pth; ``path=None`` is the bundled default.
 
-        ``resize`` overrides the checkpoint's resampling (``bicubic`` | ``bicubic-pillow12``).
+        ``resize`` overrides the checkpoint's resampling (``bicubic`` | ``bicubic-pillow12``);
+        ``native_kernels=False`` keeps ``fast`` on plain torch (``backends.load_backend``).
         """
         if path is None:
             if not DEFAULT_CHECKPOINT.is_file():
@@ -360,7 +364,8 @@ class Translator:
             except TranslatorError as err:
                 raise TranslatorError(f"--resize: {err}") from err
             ckpt = dataclasses.replace(ckpt, preprocess=preprocess)
-        return cls(ckpt, precision, device, batch_size, num_threads, per_image_forward)
+        return cls(ckpt, precision, device, batch_size, num_threads, per_image_forward,
+                   native_kernels)
 
     @property
     def sha256(self) -> str:

@@ -238,7 +238,7 @@ def test_translate_command_runs_without_torch(tmp_path, kind):
         rgb = cv2.cvtColor(cv2.imread(str(src / f"im{i}.png")), cv2.COLOR_BGR2RGB)
         sketch = cv2.imread(str(out / f"im{i}.png"), cv2.IMREAD_GRAYSCALE)
         assert np.array_equal(sketch, full.translate([rgb])[0])
-    from sketchify.commands.translate import _png_text
+    from sketchify.translate.files import sketch_provenance as _png_text
 
     assert '"kernels":"engine"' in _png_text(out / "im0.png")
 
