@@ -55,8 +55,8 @@ def main() -> None:
     ours, theirs = torch.empty(t, points, c), torch.empty(t, points, c)
 
     def run_ours(i: int) -> None:
-        k.gemm_points(v.data_ptr(), c, points * c, packed[i].data_ptr(), c * c, ours.data_ptr(),
-                      c, points * c, points, t, c, c)  # fmt: skip
+        k.gemm_points(a=v, sa=c, lda=points * c, b=packed[i], sb=c * c, c=ours, sc=c,
+                      ldc=points * c, points=points, rows=t, cols=c, depth=c)  # fmt: skip
 
     def run_bmm(i: int) -> None:
         torch.bmm(v.permute(1, 0, 2), plain[i], out=theirs.permute(1, 0, 2))

@@ -117,8 +117,7 @@ def test_few_output_conv_folds_its_reflection_padding(k, w):
     bias = np.array([0.5, -0.25], np.float32)
     y = np.empty((2, h, w), np.float32)
     packed = np.ascontiguousarray(wt.transpose(0, 2, 3, 1))
-    K.conv_few(x.ctypes.data, h, w, c, packed.ctypes.data, k, 2, p, bias.ctypes.data,
-               y.ctypes.data)  # fmt: skip
+    K.conv_few(x=x, h=h, w=w, c=c, weight=packed, k=k, cout=2, p=p, bias=bias, y=y)
     xt = F.pad(torch.from_numpy(x).permute(2, 0, 1)[None], (p, p, p, p), mode="reflect")
     want = F.conv2d(xt, torch.from_numpy(wt), torch.from_numpy(bias))[0].numpy()
     assert np.abs(y - want).max() <= 1e-4

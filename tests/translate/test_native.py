@@ -24,10 +24,6 @@ needs_compiler = pytest.mark.usefixtures("kernels8")
 WIDTHS = {w: native._load(8, width=w) for w in (8, 16)} if K is not None else {}
 
 
-def _ptr(t) -> int:
-    return t.data_ptr() if isinstance(t, torch.Tensor) else t.ctypes.data
-
-
 def _conv(x: torch.Tensor, conv: WinogradConv3x3, scale=None, shift=None, k=None) -> tuple:
     """One native conv of a (H, W, C) map: (output (H-2, W-2, C), the kernels' stats)."""
     k = k or K
@@ -36,14 +32,13 @@ def _conv(x: torch.Tensor, conv: WinogradConv3x3, scale=None, shift=None, k=None
     th, tw = -(-oh // m), -(-ow // m)
     v = torch.empty(th * tw, k.n * k.n, c)
     prod = torch.empty(th * tw, k.n * k.n, conv.cout)
-    affine = (None, None, 0) if scale is None else (_ptr(scale), _ptr(shift), 1)
-    k.wino_in(_ptr(x), h, w, w * c, c, c, th, tw, *affine, _ptr(v))
+    k.wino_in(x=x, h=h, w=w, sxh=w * c, sxw=c, c=c, th=th, tw=tw, v=v, scale=scale, shift=shift,
+              relu=scale is not None)  # fmt: skip
     torch.bmm(v.permute(1, 0, 2), conv.u, out=prod.permute(1, 0, 2))
     y = torch.full((oh, ow, conv.cout), float("nan"))
     stats = np.zeros((3, conv.cout))
-    bias = None if conv.bias is None else _ptr(conv.bias)
-    k.wino_out(_ptr(prod), th, tw, conv.cout, bias, _ptr(y), oh, ow, ow * conv.cout,
-               conv.cout, _ptr(stats))  # fmt: skip
+    k.wino_out(p=prod, th=th, tw=tw, c=conv.cout, bias=conv.bias, y=y, oh=oh, ow=ow,
+               syh=ow * conv.cout, syw=conv.cout, stats=stats)  # fmt: skip
     return y, stats
 
 
@@ -110,9 +105,9 @@ def test_residual_and_reflection_padding():
     p = torch.zeros(h + 2, w + 2, c)
     p[1:-1, 1:-1] = x
     row = (w + 2) * c
-    interior = _ptr(p) + 4 * (row + c)
-    K.residual(interior, row, c, _ptr(z), w * c, c, h, w, c, _ptr(scale), _ptr(shift))
-    K.reflect1(_ptr(p), h + 2, w + 2, row, c, c)
+    K.residual(x=p, x_at=row + c, sxh=row, sxw=c, z=z, szh=w * c, szw=c, h=h, w=w, c=c,
+               scale=scale, shift=shift)  # fmt: skip
+    K.reflect1(p=p, hp=h + 2, wp=w + 2, sph=row, spw=c, c=c)
     want = F.pad((x + z * scale + shift).permute(2, 0, 1)[None], (1, 1, 1, 1), mode="reflect")
     torch.testing.assert_close(p, want[0].permute(1, 2, 0), rtol=1e-6, atol=1e-6)
 
@@ -136,14 +131,14 @@ def test_native_gemms_equal_matmul(width, rows, depth):
     b = torch.randn(points, depth, cols, generator=gen)
     c = torch.full((rows, points, cols), float("nan"))
     packed = _packed(b, panel)  # held: a pointer to a temporary would dangle
-    k.gemm_points(_ptr(a), depth, points * depth, _ptr(packed), depth * cols, _ptr(c),
-                  cols, points * cols, points, rows, cols, depth)  # fmt: skip
+    gemm = {"a": a, "sa": depth, "lda": points * depth, "b": packed, "sb": depth * cols,
+            "sc": cols, "ldc": points * cols, "points": points, "cols": cols, "depth": depth}
+    k.gemm_points(**gemm, c=c, rows=rows)
     want = torch.bmm(a.permute(1, 0, 2).double(), b.double()).permute(1, 0, 2)
     torch.testing.assert_close(c.double(), want, rtol=1e-5, atol=1e-5 * depth**0.5)
     # a row's sums do not depend on how many rows there are (an image's bits, whatever its batch)
     first = torch.full((1, points, cols), float("nan"))
-    k.gemm_points(_ptr(a), depth, points * depth, _ptr(packed), depth * cols,
-                  _ptr(first), cols, points * cols, points, 1, cols, depth)  # fmt: skip
+    k.gemm_points(**gemm, c=first, rows=1)
     assert torch.equal(first[0], c[0])
 
 
@@ -399,3 +394,56 @@ def test_a_damaged_cached_build_is_made_again(monkeypatch, tmp_path):
     path.write_bytes(b"not a shared library")  # e.g. a disk that filled up mid-write
     built = native._load(8)
     assert built is not None and built.path == path and path.stat().st_size > 1000
+
+
+@needs_compiler
+def test_the_kernels_refuse_buffers_that_do_not_fit_instead_of_writing_past_them():
+    """Every call is checked before it reaches C: a wrong stride, shape, dtype, layout or
+    offset raises KernelArgumentError naming the kernel and the buffer, and nothing is written."""
+    c, h, w = 16, 6, 7
+    x = np.ones((h, w, c), np.float32)
+    stats = np.zeros((3, c))
+    ok = {"x": x, "h": h, "w": w, "sxh": w * c, "sxw": c, "c": c}
+    K.norm_stats(**ok, stats=stats)  # the right strides: fine
+    assert stats[0, 0] == 1.0
+    bad = [
+        ({**ok, "sxh": (w + 1) * c}, "norm_stats: x holds 672 elements; the call reaches"),
+        ({**ok, "x_at": c}, "the call reaches element 688"),
+        ({**ok, "x": x.astype(np.float64)}, "x is float64, not float32"),
+        ({**ok, "x": np.ones((w, h, c), np.float32).transpose(1, 0, 2)}, "not C-contiguous"),
+        ({**ok, "c": 12}, "12 channels are not vectors of"),
+        ({**ok, "h": -1}, "h must be a non-negative integer"),
+    ]
+    for args, message in bad:
+        with pytest.raises(native.KernelArgumentError, match=message):
+            K.norm_stats(**args, stats=stats)
+    with pytest.raises(native.KernelArgumentError, match="stats holds 30 elements"):
+        K.norm_stats(**{**ok, "c": c}, stats=np.zeros((3, 10)))
+    with pytest.raises(native.KernelArgumentError, match="stats is float32, not float64"):
+        K.norm_stats(**ok, stats=stats.astype(np.float32))
+    one = np.ones(c, np.float32)
+    y = torch.zeros(2, c, h, w)  # a tensor: its element count bounds the call the same way
+    K.norm_apply(x=y, x_at=y.stride(0), h=h, w=w, sxh=w * c, sxw=c, c=c, scale=one, shift=one,
+                 relu=True)  # sample 1 of 2: fits exactly  # fmt: skip
+    with pytest.raises(native.KernelArgumentError, match="x holds 1344 elements"):
+        K.norm_apply(x=y, x_at=y.stride(0) + c, h=h, w=w, sxh=w * c, sxw=c, c=c, scale=one,
+                     shift=one, relu=True)  # one pixel too far  # fmt: skip
+    with pytest.raises(native.KernelArgumentError, match="scale is float64, not float32"):
+        K.norm_apply(**ok, scale=stats[0], shift=stats[0], relu=True)
+    with pytest.raises(native.KernelArgumentError, match="not dense"):
+        K.norm_apply(x=torch.zeros(h, 2 * w, c)[:, ::2], h=h, w=w, sxh=w * c, sxw=c, c=c,
+                     scale=one, shift=one, relu=False)  # fmt: skip
+    with pytest.raises(native.KernelArgumentError, match="scale and shift go together"):
+        K.norm_apply(**ok, scale=one, shift=None, relu=False)
+    out = np.full((h - 2, w - 2, c), 7.0, np.float32)
+    v = np.zeros((1, K.n * K.n, c), np.float32)
+    with pytest.raises(native.KernelArgumentError, match="do not cover"):
+        K.wino_out(p=v, th=1, tw=1, c=c, y=out, oh=K.m + 1, ow=1, syh=c, syw=c)
+    with pytest.raises(native.KernelArgumentError, match="y holds 320 elements"):
+        K.wino_out(p=v, th=1, tw=1, c=c, y=out, oh=h - 2, ow=w - 2, syh=w * c, syw=c)
+    assert (out == 7.0).all()  # nothing written by a refused call
+    with pytest.raises(native.KernelArgumentError, match="columns are not panels"):
+        K.gemm_points(a=v, sa=0, lda=c, b=v, sb=0, c=v, sc=0, ldc=c, points=1, rows=1,
+                      cols=K.width, depth=1)  # fmt: skip
+    with pytest.raises(TypeError):  # keyword-only: positional pointers are gone
+        K.reflect1(x.ctypes.data, h, w, w * c, c, c)

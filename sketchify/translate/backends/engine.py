@@ -52,10 +52,6 @@ from sketchify.translate.layouts import (
 from sketchify.translate.resample import pass_order, resize_bicubic
 
 
-def _ptr(a: np.ndarray | None) -> int | None:
-    return None if a is None else a.ctypes.data
-
-
 def per_thread(local: threading.local, key: Any, make: Callable[[], Any]) -> Any:
     """``make()``, kept in ``local`` for the calling thread while ``key`` (the map's size) stays
     the same: work buffers reused image after image, never shared between worker threads."""
@@ -117,7 +113,7 @@ def winograd_filters(weight: np.ndarray, k: Kernels, panel: int | None) -> np.nd
     w = np.ascontiguousarray(weight.transpose(1, 2, 3, 0), np.float32)  # (Cin, 3, 3, Cout)
     g = np.ascontiguousarray(g, np.float64)
     u = _zeros((k.n * k.n, cout // panel, cin, panel))
-    if k.winograd_filters(w.ctypes.data, cin, cout, panel, g.ctypes.data, u.ctypes.data):
+    if not k.winograd_filters(w=w, cin=cin, cout=cout, panel=panel, g=g, u=u):
         raise MemoryError(f"no {24 * cin * cout} bytes of scratch for a conv's Winograd filters")
     return u if panel != cout else u.reshape(k.n * k.n, cin, cout)
 
@@ -154,7 +150,6 @@ class _Direct:
             self.taps.append(offsets[::run])
             runs.append(run)
         self.packed = [_panels(w, nr, k.width) for _, w in phases]  # (t, ci) order: unchanged
-        self._weights = np.array([w.ctypes.data for w in self.packed], np.uint64)
         self._ntaps = np.array([len(t) for t in self.taps], np.int64)
         self._cins = np.array([run * cin for run in runs], np.int64)
         self._offsets: dict[int, np.ndarray] = {}  # per input row stride
@@ -168,11 +163,10 @@ class _Direct:
         if off is None:
             flat = [dy * sxh + dx * self.cin for taps in self.taps for dy, dx in taps]
             off = self._offsets[sxh] = np.array(flat, np.int64)
-        base = np.array(bases, np.int64)
-        self.k.conv_taps(x.ctypes.data + 4 * at, step * sxh, step * self.cin, len(self.taps),
-                         self._ntaps.ctypes.data, off.ctypes.data, self._cins.ctypes.data,
-                         self._weights.ctypes.data, self.cout, _ptr(self.bias), y.ctypes.data,
-                         base.ctypes.data, syh, syw, oh, ow)  # fmt: skip
+        self.k.conv_taps(x=x, x_at=at, sxh=step * sxh, sxw=step * self.cin, ntaps=self._ntaps,
+                         off=off, cins=self._cins, weights=self.packed, cout=self.cout,
+                         bias=self.bias, y=y, ybase=np.array(bases, np.int64), syh=syh, syw=syw,
+                         oh=oh, ow=ow)  # fmt: skip
 
 
 def _run(offsets: list[tuple[int, int]]) -> int:
@@ -260,26 +254,27 @@ class Trunk:
         row, px = wp * c, c  # strides of a padded buffer, in floats
         q, z, v, prod = self._buffers(h, w, c, t)
         stats = np.zeros((3, c))
-        k.reflect1(p.ctypes.data, hp, wp, row, px, c)
-        interior_p, interior_q = p.ctypes.data + 4 * (row + px), q.ctypes.data + 4 * (row + px)
+        pad = {"hp": hp, "wp": wp, "sph": row, "spw": px, "c": c}
+        tiles = {"h": hp, "w": wp, "sxh": row, "sxw": px, "c": c, "th": th, "tw": tw, "v": v}
+        k.reflect1(p=p, **pad)
+        interior = row + px  # pixel (1, 1) of a padded buffer, in floats
         for blk in self.blocks:
-            k.wino_in(p.ctypes.data, hp, wp, row, px, c, th, tw, None, None, 0, v.ctypes.data)
+            k.wino_in(x=p, **tiles)
             self._gemm(v, blk.conv1.u, prod, t, c)
             stats[:] = 0.0
-            k.wino_out(prod.ctypes.data, th, tw, c, _ptr(blk.conv1.bias), interior_q, h, w, row,
-                       px, stats.ctypes.data)  # fmt: skip
-            k.reflect1(q.ctypes.data, hp, wp, row, px, c)
+            k.wino_out(p=prod, th=th, tw=tw, c=c, bias=blk.conv1.bias, y=q, y_at=interior, oh=h,
+                       ow=w, syh=row, syw=px, stats=stats)  # fmt: skip
+            k.reflect1(p=q, **pad)
             scale, shift = blk.norm1.affine(stats, h * w)
-            k.wino_in(q.ctypes.data, hp, wp, row, px, c, th, tw, scale.ctypes.data,
-                      shift.ctypes.data, 1, v.ctypes.data)  # fmt: skip
+            k.wino_in(x=q, **tiles, scale=scale, shift=shift, relu=True)
             self._gemm(v, blk.conv2.u, prod, t, c)
             stats[:] = 0.0
-            k.wino_out(prod.ctypes.data, th, tw, c, _ptr(blk.conv2.bias), z.ctypes.data, h, w,
-                       w * c, c, stats.ctypes.data)  # fmt: skip
+            k.wino_out(p=prod, th=th, tw=tw, c=c, bias=blk.conv2.bias, y=z, oh=h, ow=w,
+                       syh=w * c, syw=c, stats=stats)  # fmt: skip
             scale, shift = blk.norm2.affine(stats, h * w)
-            k.residual(interior_p, row, px, z.ctypes.data, w * c, c, h, w, c, scale.ctypes.data,
-                       shift.ctypes.data)  # fmt: skip
-            k.reflect1(p.ctypes.data, hp, wp, row, px, c)
+            k.residual(x=p, x_at=interior, sxh=row, sxw=px, z=z, szh=w * c, szw=c, h=h, w=w, c=c,
+                       scale=scale, shift=shift)  # fmt: skip
+            k.reflect1(p=p, **pad)
 
     def _gemm(self, v: np.ndarray, u: np.ndarray, prod: np.ndarray, t: int, c: int) -> None:
         """prod[:, a] = v[:, a] @ u[a] for every point a: each point's (T, C) matrix is read
@@ -288,8 +283,8 @@ class Trunk:
             self._gemms(v, u, prod, t, c)
             return
         points = v.shape[1]
-        self.k.gemm_points(v.ctypes.data, c, points * c, u.ctypes.data, c * c, prod.ctypes.data,
-                           c, points * c, points, t, c, c)  # fmt: skip
+        self.k.gemm_points(a=v, sa=c, lda=points * c, b=u, sb=c * c, c=prod, sc=c,
+                           ldc=points * c, points=points, rows=t, cols=c, depth=c)  # fmt: skip
 
     def _buffers(self, h: int, w: int, c: int, t: int) -> tuple[np.ndarray, ...]:
         """This thread's work buffers for an (h, w, c) map, kept for the next image of that size
@@ -438,8 +433,8 @@ class ResnetEngine:
         h, w, c = 2 * h, 2 * w, c // 2
         self._norm_relu(self.norms[4], f, 0, 0, h, w, f.shape[1])
         y = np.empty((self.out_nc, h, w), np.float32)
-        k.conv_few(f.ctypes.data, h, w, c, self.last_w.ctypes.data, self.last_k, self.out_nc,
-                   self.last_k // 2, _ptr(self.last_b), y.ctypes.data)  # fmt: skip
+        k.conv_few(x=f, h=h, w=w, c=c, weight=self.last_w, k=self.last_k, cout=self.out_nc,
+                   p=self.last_k // 2, bias=self.last_b, y=y)  # fmt: skip
         return np.tanh(y, out=y)
 
     def _into(self, conv: _Direct, src: np.ndarray, at: int, sxh: int, step: int,
@@ -462,11 +457,11 @@ class ResnetEngine:
         """The norm and the ReLU after it, in place on x's (h, w) pixels from (i0, j0)."""
         c = x.shape[2]
         row = (wp or x.shape[1]) * c
-        at = x.ctypes.data + 4 * (i0 * row + j0 * c)
+        where = {"x": x, "x_at": i0 * row + j0 * c, "h": h, "w": w, "sxh": row, "sxw": c, "c": c}
         stats = np.empty((3, c))
-        self.k.norm_stats(at, h, w, row, c, c, stats.ctypes.data)
+        self.k.norm_stats(**where, stats=stats)
         scale, shift = norm.affine(stats, h * w)
-        self.k.norm_apply(at, h, w, row, c, c, scale.ctypes.data, shift.ctypes.data, 1)
+        self.k.norm_apply(**where, scale=scale, shift=shift, relu=True)
 
     def _buffers(self, s_h: int, s_w: int) -> dict[str, np.ndarray]:
         """This thread's maps for an (s_h, s_w) input, their borders zero (and kept so: only

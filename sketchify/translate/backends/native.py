@@ -32,12 +32,17 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
 from sketchify.translate.backends.toomcook import R, matrices
+
+if TYPE_CHECKING:  # the trunk passes torch tensors; the engine never imports torch
+    import torch
 
 log = logging.getLogger("sketchify")
 
@@ -162,43 +167,274 @@ class BuildError(Exception):
     """The native kernels cannot be had: no compiler, a failed build, an unreadable source."""
 
 
+class KernelArgumentError(ValueError):
+    """A native kernel was called with buffers or sizes that do not fit: raised before the call,
+    so a wrong stride or shape is an error here instead of memory written out of bounds."""
+
+
+Buffer: TypeAlias = "np.ndarray | torch.Tensor"
+"""What a kernel reads or writes: a numpy array or a dense CPU torch tensor."""
+
+
+def _address(fn: str, name: str, buf: Buffer, dtype: str, at: int, extent: int) -> int:
+    """The address of element ``at`` of ``buf``, after checking that the kernel's ``extent``
+    elements from there lie inside it and that it holds ``dtype`` in one dense block."""
+    if at < 0 or extent < 0:
+        raise KernelArgumentError(f"{fn}: {name} offset {at} / extent {extent} is negative")
+    if isinstance(buf, np.ndarray):
+        if buf.dtype != np.dtype(dtype):
+            raise KernelArgumentError(f"{fn}: {name} is {buf.dtype}, not {dtype}")
+        if not buf.flags.c_contiguous:
+            raise KernelArgumentError(f"{fn}: {name} is not C-contiguous (strides {buf.strides})")
+        size, base = buf.size, buf.ctypes.data
+        item = buf.itemsize
+    elif hasattr(buf, "data_ptr"):  # a torch tensor (torch is imported where one exists)
+        import torch
+
+        if str(buf.dtype) != f"torch.{dtype}":
+            raise KernelArgumentError(f"{fn}: {name} is {buf.dtype}, not {dtype}")
+        if buf.device.type != "cpu":
+            raise KernelArgumentError(f"{fn}: {name} is on {buf.device}, not the CPU")
+        dense = buf.is_contiguous() or (
+            buf.dim() == 4 and buf.is_contiguous(memory_format=torch.channels_last)
+        )
+        if not dense:
+            raise KernelArgumentError(f"{fn}: {name} is not dense (strides {buf.stride()})")
+        size, base, item = buf.numel(), buf.data_ptr(), buf.element_size()
+    else:
+        raise KernelArgumentError(f"{fn}: {name} is a {type(buf).__name__}, not an array")
+    if at + extent > size:
+        raise KernelArgumentError(
+            f"{fn}: {name} holds {size} elements; the call reaches element {at + extent} "
+            "(a stride, shape or offset too large)"
+        )
+    return base + at * item
+
+
+def _extent(rows: int, row_stride: int, cols: int, col_stride: int, inner: int) -> int:
+    """Elements spanned by rows x cols pixels of ``inner`` contiguous elements (0 if empty)."""
+    if rows <= 0 or cols <= 0:
+        return 0
+    return (rows - 1) * row_stride + (cols - 1) * col_stride + inner
+
+
+def _sizes(fn: str, **sizes: int) -> None:
+    for name, v in sizes.items():
+        if not isinstance(v, int | np.integer) or v < 0:
+            raise KernelArgumentError(f"{fn}: {name} must be a non-negative integer, not {v!r}")
+
+
 class Kernels:
-    """The compiled kernels for one tile size, with ctypes signatures."""
+    """The compiled kernels for one tile size. Each is called through a keyword-only method
+    that checks every buffer (dtype, density, and that what the kernel touches lies inside it,
+    from the same strides and sizes the kernel gets) and raises ``KernelArgumentError`` before
+    the call; sizes are in elements, ``*_at`` an element offset into a buffer."""
 
     def __init__(self, lib: ctypes.CDLL, m: int, width: int, path: Path) -> None:
         self.m, self.n, self.width, self.path = m, m + R - 1, width, path
         p, i, d = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
-        self.wino_in = lib.wino_in
-        self.wino_in.argtypes = [p, i, i, i, i, i, i, i, p, p, d, p]
-        self.wino_out = lib.wino_out
-        self.wino_out.argtypes = [p, i, i, i, p, p, i, i, i, i, p]
-        self.residual = lib.residual
-        self.residual.argtypes = [p, i, i, p, i, i, i, i, i, p, p]
-        self.reflect1 = lib.reflect1
-        self.reflect1.argtypes = [p, i, i, i, i, i]
-        self.norm_stats = lib.norm_stats
-        self.norm_stats.argtypes = [p, i, i, i, i, i, p]
-        self.norm_apply = lib.norm_apply
-        self.norm_apply.argtypes = [p, i, i, i, i, i, p, p, d]
-        self.tap_sum = lib.tap_sum
-        self.tap_sum.argtypes = [p, i, i, i, i, i, p]
-        self.gemm_points = lib.gemm_points
-        self.gemm_points.argtypes = [p, i, i, p, i, p, i, i, i, i, i, i]
-        self.conv_taps = lib.conv_taps
-        self.conv_taps.argtypes = [p, i, i, i, p, p, p, p, i, p, p, p, i, i, i, i]
-        self.conv_few = lib.conv_few
-        self.conv_few.argtypes = [p, i, i, i, p, i, i, i, p, p]
-        self.winograd_filters = lib.winograd_filters
-        self.winograd_filters.argtypes = [p, i, i, i, p, p]
-        for fn in (self.wino_in, self.wino_out, self.residual, self.reflect1, self.norm_stats,
-                   self.norm_apply, self.tap_sum, self.gemm_points, self.conv_taps,
-                   self.conv_few):  # fmt: skip
-            fn.restype = None
-        self.winograd_filters.restype = ctypes.c_int
+        sig = {
+            "wino_in": [p, i, i, i, i, i, i, i, p, p, d, p],
+            "wino_out": [p, i, i, i, p, p, i, i, i, i, p],
+            "residual": [p, i, i, p, i, i, i, i, i, p, p],
+            "reflect1": [p, i, i, i, i, i],
+            "norm_stats": [p, i, i, i, i, i, p],
+            "norm_apply": [p, i, i, i, i, i, p, p, d],
+            "tap_sum": [p, i, i, i, i, i, p],
+            "gemm_points": [p, i, i, p, i, p, i, i, i, i, i, i],
+            "conv_taps": [p, i, i, i, p, p, p, p, i, p, p, p, i, i, i, i],
+            "conv_few": [p, i, i, i, p, i, i, i, p, p],
+            "winograd_filters": [p, i, i, i, p, p],
+        }
+        self._c: dict[str, Any] = {}
+        for name, argtypes in sig.items():
+            fn = getattr(lib, name)
+            fn.argtypes = argtypes
+            fn.restype = ctypes.c_int if name == "winograd_filters" else None
+            self._c[name] = fn
         # the GEMMs' panel width (None: torch's bmm runs them): ours were 1.0-1.05x MKL's via
         # bmm at 256 channels with AVX-512 and 1.16-1.21x restricted to AVX2, 1.3-1.5x at 64
         # (benchmarks/gemm_bench.py)
         self.panel = None if "bmm" in _switches() else 2 * width
+
+    def _channels(self, fn: str, c: int) -> None:
+        if c % self.width:
+            raise KernelArgumentError(f"{fn}: {c} channels are not vectors of {self.width}")
+
+    def _affine(self, fn: str, scale: Buffer | None, shift: Buffer | None, c: int,
+                required: bool) -> tuple[int | None, int | None]:  # fmt: skip
+        if (scale is None) != (shift is None) or (required and scale is None):
+            raise KernelArgumentError(f"{fn}: scale and shift go together")
+        if scale is None:
+            return None, None
+        return (_address(fn, "scale", scale, "float32", 0, c),
+                _address(fn, "shift", shift, "float32", 0, c))  # fmt: skip
+
+    def wino_in(self, *, x: Buffer, h: int, w: int, sxh: int, sxw: int, c: int, th: int,
+                tw: int, v: Buffer, x_at: int = 0, scale: Buffer | None = None,
+                shift: Buffer | None = None, relu: bool = False) -> None:  # fmt: skip
+        """Winograd input transform of an (h, w) map of c channels (pixel strides sxh, sxw)
+        into v, (th*tw, n*n, c); scale/shift: the previous norm, applied (then ReLU) as read."""
+        fn = "wino_in"
+        _sizes(fn, h=h, w=w, sxh=sxh, sxw=sxw, c=c, th=th, tw=tw)
+        self._channels(fn, c)
+        px = _address(fn, "x", x, "float32", x_at, _extent(h, sxh, w, sxw, c))
+        pv = _address(fn, "v", v, "float32", 0, th * tw * self.n * self.n * c)
+        a, b = self._affine(fn, scale, shift, c, required=False)
+        self._c[fn](px, h, w, sxh, sxw, c, th, tw, a, b, int(relu), pv)
+
+    def wino_out(self, *, p: Buffer, th: int, tw: int, c: int, y: Buffer, oh: int, ow: int,
+                 syh: int, syw: int, y_at: int = 0, bias: Buffer | None = None,
+                 stats: Buffer | None = None) -> None:  # fmt: skip
+        """Output transform of the products p, (th*tw, n*n, c), into y's (oh, ow) pixels (plus
+        bias); stats: (3, c) float64 shifted sums of the outputs, added to."""
+        fn = "wino_out"
+        _sizes(fn, th=th, tw=tw, c=c, oh=oh, ow=ow, syh=syh, syw=syw)
+        self._channels(fn, c)
+        if th * self.m < oh or tw * self.m < ow:
+            raise KernelArgumentError(f"{fn}: {th}x{tw} tiles of {self.m} do not cover {oh}x{ow}")
+        pp = _address(fn, "p", p, "float32", 0, th * tw * self.n * self.n * c)
+        py = _address(fn, "y", y, "float32", y_at, _extent(oh, syh, ow, syw, c))
+        pb = None if bias is None else _address(fn, "bias", bias, "float32", 0, c)
+        ps = None if stats is None else _address(fn, "stats", stats, "float64", 0, 3 * c)
+        self._c[fn](pp, th, tw, c, pb, py, oh, ow, syh, syw, ps)
+
+    def residual(self, *, x: Buffer, sxh: int, sxw: int, z: Buffer, szh: int, szw: int, h: int,
+                 w: int, c: int, scale: Buffer, shift: Buffer, x_at: int = 0) -> None:  # fmt: skip
+        """x += z * scale + shift over (h, w) pixels of c channels, in place."""
+        fn = "residual"
+        _sizes(fn, sxh=sxh, sxw=sxw, szh=szh, szw=szw, h=h, w=w, c=c)
+        self._channels(fn, c)
+        px = _address(fn, "x", x, "float32", x_at, _extent(h, sxh, w, sxw, c))
+        pz = _address(fn, "z", z, "float32", 0, _extent(h, szh, w, szw, c))
+        a, b = self._affine(fn, scale, shift, c, required=True)
+        self._c[fn](px, sxh, sxw, pz, szh, szw, h, w, c, a, b)
+
+    def reflect1(self, *, p: Buffer, hp: int, wp: int, sph: int, spw: int, c: int) -> None:
+        """Reflection padding by one pixel, in place, of an (hp, wp) buffer whose interior is set."""
+        fn = "reflect1"
+        _sizes(fn, hp=hp, wp=wp, sph=sph, spw=spw, c=c)
+        if hp < 3 or wp < 3:
+            raise KernelArgumentError(f"{fn}: a {hp}x{wp} padded map has no interior to reflect")
+        pp = _address(fn, "p", p, "float32", 0, _extent(hp, sph, wp, spw, c))
+        self._c[fn](pp, hp, wp, sph, spw, c)
+
+    def norm_stats(self, *, x: Buffer, h: int, w: int, sxh: int, sxw: int, c: int,
+                   stats: Buffer, x_at: int = 0) -> None:  # fmt: skip
+        """A per-sample norm's shifted sums over (h, w) pixels into stats, (3, c) float64."""
+        fn = "norm_stats"
+        _sizes(fn, h=h, w=w, sxh=sxh, sxw=sxw, c=c)
+        self._channels(fn, c)
+        if h < 1 or w < 1:
+            raise KernelArgumentError(f"{fn}: an empty {h}x{w} map has no statistics")
+        px = _address(fn, "x", x, "float32", x_at, _extent(h, sxh, w, sxw, c))
+        ps = _address(fn, "stats", stats, "float64", 0, 3 * c)
+        self._c[fn](px, h, w, sxh, sxw, c, ps)
+
+    def norm_apply(self, *, x: Buffer, h: int, w: int, sxh: int, sxw: int, c: int,
+                   scale: Buffer, shift: Buffer, relu: bool, x_at: int = 0) -> None:  # fmt: skip
+        """x = x * scale + shift (then ReLU), in place over (h, w) pixels of c channels."""
+        fn = "norm_apply"
+        _sizes(fn, h=h, w=w, sxh=sxh, sxw=sxw, c=c)
+        self._channels(fn, c)
+        px = _address(fn, "x", x, "float32", x_at, _extent(h, sxh, w, sxw, c))
+        a, b = self._affine(fn, scale, shift, c, required=True)
+        self._c[fn](px, h, w, sxh, sxw, c, a, b, int(relu))
+
+    def tap_sum(self, *, z: Buffer, k: int, cout: int, h: int, w: int, p: int, y: Buffer) -> None:
+        """A tap conv's shifted sums: z (k*k*cout, h, w) -> y (cout, oh, ow), padding p folded."""
+        fn = "tap_sum"
+        _sizes(fn, k=k, cout=cout, h=h, w=w, p=p)
+        if p >= h or p >= w or k < 1:
+            raise KernelArgumentError(f"{fn}: padding {p} needs a map larger than {h}x{w}")
+        oh, ow = h + 2 * p - k + 1, w + 2 * p - k + 1
+        if oh < 1 or ow < 1:
+            raise KernelArgumentError(f"{fn}: a {k}x{k} conv of a {h}x{w} map has no outputs")
+        pz = _address(fn, "z", z, "float32", 0, k * k * cout * h * w)
+        py = _address(fn, "y", y, "float32", 0, cout * oh * ow)
+        self._c[fn](pz, k, cout, h, w, p, py)
+
+    def gemm_points(self, *, a: Buffer, sa: int, lda: int, b: Buffer, sb: int, c: Buffer,
+                    sc: int, ldc: int, points: int, rows: int, cols: int,
+                    depth: int) -> None:  # fmt: skip
+        """For each of ``points`` points: c = a @ b, a (rows, depth) at row stride lda, b packed
+        in panels of 2 * width columns, c (rows, cols) at row stride ldc; point q's matrices
+        q*sa, q*sb, q*sc elements in."""
+        fn = "gemm_points"
+        _sizes(fn, sa=sa, lda=lda, sb=sb, sc=sc, ldc=ldc, points=points, rows=rows, cols=cols,
+               depth=depth)  # fmt: skip
+        nr = 2 * self.width
+        if cols % nr:
+            raise KernelArgumentError(f"{fn}: {cols} columns are not panels of {nr}")
+        if points < 1:
+            return
+        last = points - 1
+        pa = _address(fn, "a", a, "float32", 0, last * sa + _extent(rows, lda, 1, 0, depth))
+        pb = _address(fn, "b", b, "float32", 0, last * sb + cols * depth)
+        pc = _address(fn, "c", c, "float32", 0, last * sc + _extent(rows, ldc, 1, 0, cols))
+        self._c[fn](pa, sa, lda, pb, sb, pc, sc, ldc, points, rows, cols, depth)
+
+    def conv_taps(self, *, x: Buffer, sxh: int, sxw: int, ntaps: np.ndarray, off: np.ndarray,
+                  cins: np.ndarray, weights: Sequence[np.ndarray], cout: int,
+                  bias: Buffer | None, y: Buffer, ybase: np.ndarray, syh: int, syw: int,
+                  oh: int, ow: int, x_at: int = 0) -> None:  # fmt: skip
+        """Direct convs, one per phase p: ntaps[p] taps (element offsets ``off``, one phase's
+        after another's) of cins[p] elements, packed weights[p], into y from ybase[p]."""
+        fn = "conv_taps"
+        _sizes(fn, sxh=sxh, sxw=sxw, cout=cout, syh=syh, syw=syw, oh=oh, ow=ow)
+        self._channels(fn, cout)
+        nph = len(weights)
+        for name, arr in (("ntaps", ntaps), ("cins", cins), ("ybase", ybase)):
+            if len(arr) != nph:
+                raise KernelArgumentError(f"{fn}: {len(arr)} {name} for {nph} phases")
+        if len(off) != int(np.sum(ntaps)):
+            raise KernelArgumentError(f"{fn}: {len(off)} tap offsets for {int(np.sum(ntaps))} taps")
+        if nph == 0 or oh == 0 or ow == 0:
+            return
+        if int(np.min(off)) < 0 or int(np.min(ybase)) < 0:
+            raise KernelArgumentError(f"{fn}: a negative tap offset or output base")
+        for q, wq in enumerate(weights):
+            _address(fn, f"weights[{q}]", wq, "float32", 0, int(ntaps[q]) * int(cins[q]) * cout)
+        reach = int(np.max(off)) + int(np.max(cins))
+        px = _address(fn, "x", x, "float32", x_at, _extent(oh, sxh, ow, sxw, 0) + reach)
+        py = _address(fn, "y", y, "float32", 0, int(np.max(ybase)) + _extent(oh, syh, ow, syw, cout))
+        pbias = None if bias is None else _address(fn, "bias", bias, "float32", 0, cout)
+        longs = [np.ascontiguousarray(a, np.int64) for a in (ntaps, off, cins, ybase)]
+        ptrs = np.array([wq.ctypes.data for wq in weights], np.uint64)
+        self._c[fn](px, sxh, sxw, nph, longs[0].ctypes.data, longs[1].ctypes.data,
+                    longs[2].ctypes.data, ptrs.ctypes.data, cout, pbias, py,
+                    longs[3].ctypes.data, syh, syw, oh, ow)  # fmt: skip
+
+    def conv_few(self, *, x: Buffer, h: int, w: int, c: int, weight: Buffer, k: int, cout: int,
+                 p: int, bias: Buffer | None, y: Buffer) -> None:  # fmt: skip
+        """A k x k conv with few outputs on an (h, w, c) map, reflection padding p folded in:
+        y (cout, oh, ow); weight (cout, k*k, c)."""
+        fn = "conv_few"
+        _sizes(fn, h=h, w=w, c=c, k=k, cout=cout, p=p)
+        self._channels(fn, c)
+        if p >= h or p >= w or not 1 <= k <= 7:
+            raise KernelArgumentError(f"{fn}: a {k}x{k} conv padded by {p} of a {h}x{w} map")
+        oh, ow = h + 2 * p - k + 1, w + 2 * p - k + 1
+        if oh < 1 or ow < 1:
+            raise KernelArgumentError(f"{fn}: a {k}x{k} conv of a {h}x{w} map has no outputs")
+        pxx = _address(fn, "x", x, "float32", 0, h * w * c)
+        pw = _address(fn, "weight", weight, "float32", 0, cout * k * k * c)
+        pb = None if bias is None else _address(fn, "bias", bias, "float32", 0, cout)
+        py = _address(fn, "y", y, "float32", 0, cout * oh * ow)
+        self._c[fn](pxx, h, w, c, pw, k, cout, p, pb, py)
+
+    def winograd_filters(self, *, w: Buffer, cin: int, cout: int, panel: int, g: Buffer,
+                         u: Buffer) -> bool:  # fmt: skip
+        """Winograd filters of the 3x3 filters w (cin, 3, 3, cout) with g (n, 3) float64 into
+        u, (n*n, cin*cout) in panels of ``panel`` columns; False where no scratch was had."""
+        fn = "winograd_filters"
+        _sizes(fn, cin=cin, cout=cout, panel=panel)
+        if panel < 1 or cout % panel:
+            raise KernelArgumentError(f"{fn}: {cout} output channels are not panels of {panel}")
+        pw = _address(fn, "w", w, "float32", 0, cin * 9 * cout)
+        pg = _address(fn, "g", g, "float64", 0, self.n * 3)
+        pu = _address(fn, "u", u, "float32", 0, self.n * self.n * cin * cout)
+        return self._c[fn](pw, cin, cout, panel, pg, pu) == 0
 
 
 def enabled() -> bool:

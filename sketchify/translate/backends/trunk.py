@@ -131,10 +131,10 @@ class NativeNorm:
                 or not x.is_contiguous(memory_format=torch.channels_last)):  # fmt: skip
             return self.fallback(x)
         stats = np.empty((3, c))
-        for i in range(b):
-            at = x.data_ptr() + 4 * i * x.stride(0)
-            self.k.norm_stats(at, h, w, w * c, c, c, stats.ctypes.data)
+        for i in range(b):  # sample i's (H, W, C) pixels, channels-last
+            where = {"x": x, "x_at": i * x.stride(0), "h": h, "w": w, "sxh": w * c, "sxw": c,
+                     "c": c}  # fmt: skip
+            self.k.norm_stats(**where, stats=stats)
             scale, shift = self.norm.affine(stats, h * w)
-            self.k.norm_apply(at, h, w, w * c, c, c, scale.ctypes.data, shift.ctypes.data,
-                              int(self.relu))  # fmt: skip
+            self.k.norm_apply(**where, scale=scale, shift=shift, relu=self.relu)
         return x

@@ -178,7 +178,7 @@ class TapConv:
             z = self.w @ pixels.t()  # (k*k*Cout, H*W)
             oh, ow = h + 2 * p - k + 1, w + 2 * p - k + 1
             y = z.new_empty(self.cout, oh, ow)
-            self.kernels.tap_sum(z.data_ptr(), k, self.cout, h, w, p, y.data_ptr())
+            self.kernels.tap_sum(z=z, k=k, cout=self.cout, h=h, w=w, p=p, y=y)
         else:
             z = (self.w @ x.reshape(cin, h * w)).view(k, k, self.cout, h, w)
             oh, ow = h - k + 1, w - k + 1
