@@ -19,9 +19,9 @@ import time
 
 import torch
 
+from sketchify.hardware import cpu_features, cpu_model
 from sketchify.translate.backends import native
 from sketchify.translate.backends.winograd import DEFAULT_TILE, transformed_filters
-from sketchify.translate.precisions import cpu_features, cpu_model
 
 
 def parse_args() -> argparse.Namespace:

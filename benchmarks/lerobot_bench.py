@@ -43,7 +43,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sketchify.translate.precisions import cpu_model
+from sketchify.hardware import cpu_model
 
 CAMERA = "observation.images.top"
 ENCODERS = {"h264": "libx264", "mpeg4": "mpeg4", "av1": "libsvtav1"}

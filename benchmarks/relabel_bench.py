@@ -50,8 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sketchify.hardware import cpu_model
 from sketchify.relabel.config import usable_cores
-from sketchify.translate.precisions import cpu_model
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "examples"))
@@ -166,7 +166,7 @@ def goal_frames(paths: list[Path], seed: int, mix: dict[str, float], per_part: i
     (as relabel chooses it)."""
     from mcap.reader import make_reader
 
-    from sketchify.relabel.augment import choose_kind, needs_translator
+    from sketchify.goals.augment import choose_kind, needs_translator
 
     goals: list[list[bytes]] = [[] for _ in range(0, len(paths), per_part)]
     for i, path in enumerate(paths):
@@ -198,7 +198,7 @@ def translator_floor(
 
 def _first(paths: list[Path], seed: int, mix: dict[str, float], needs_t: bool) -> Path:
     """The first recording whose goal needs T (or needs none), as relabel draws its kind."""
-    from sketchify.relabel.augment import choose_kind, needs_translator
+    from sketchify.goals.augment import choose_kind, needs_translator
 
     found = (p for p in paths if needs_translator(choose_kind(seed, p.stem, mix)) == needs_t)
     return next(found, paths[0])

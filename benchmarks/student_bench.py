@@ -20,9 +20,9 @@ import time
 import numpy as np
 import torch
 
+from sketchify.hardware import cpu_features, cpu_model
 from sketchify.translate.checkpoints import PreprocessConfig, TranslatorCheckpoint
 from sketchify.translate.generators import GeneratorConfig, build_generator
-from sketchify.translate.precisions import cpu_features, cpu_model
 from sketchify.translate.translator import Translator, available_cores
 
 TEACHER = "resnet_9blocks:64"

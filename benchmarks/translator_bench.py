@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 import torch
 
+from sketchify.hardware import cpu_features
 from sketchify.translate.backends.engine import supports
 from sketchify.translate.checkpoints import (
     PreprocessConfig,
@@ -49,7 +50,6 @@ from sketchify.translate.checkpoints import (
     save_translator,
 )
 from sketchify.translate.generators import GeneratorConfig, build_generator
-from sketchify.translate.precisions import cpu_features
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.translator import Translator, available_cores
 

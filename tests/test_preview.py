@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from sketchify.cli import main
+from sketchify.goals.augment import make_goal
 from sketchify.pipeline import AugmentConfig, GoalConfig, Pipeline
 from sketchify.relabel import preview
-from sketchify.relabel.augment import make_goal
 from sketchify.shards import ShardSample, shard_name, write_manifest, write_shard
 
 H, W = 48, 64  # 4:3 camera -> 160 x 120 tiles
@@ -211,7 +211,7 @@ def tiny_translator(tmp_path):
 
 
 def test_sheet_with_a_real_translator(shards, tmp_path, tiny_translator):
-    from sketchify.relabel.augment import goal_variants
+    from sketchify.goals.augment import goal_variants
     from sketchify.shards import read_manifest
     from sketchify.translate import Translator
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from sketchify.translate.precisions import PRECISIONS
+from sketchify.hardware import PRECISIONS
 
 HELP = "distil the translator into a small fast student trained on its sketches"
 

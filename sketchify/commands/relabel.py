@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sketchify.translate.precisions import PRECISIONS
+from sketchify.hardware import PRECISIONS
 
 HELP = "recordings -> sketch-goal WebDataset shards (hindsight goals through T and A)"
 

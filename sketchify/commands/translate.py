@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sketchify.hardware import PRECISIONS
 from sketchify.translate.backends import BACKENDS
-from sketchify.translate.precisions import PRECISIONS
 
 HELP = "images -> line sketches with the translator T (pix2pix / PhotoSketch)"
 FAST_EXIT = True  # every sketch is fsynced when run returns; no children (see cli.py)

@@ -306,6 +306,6 @@ def _metrics(cfg: EvalConfig, policies: list[PolicySpec], t_sha: str | None,
 
 
 def _cpu() -> str:
-    from sketchify.translate.precisions import cpu_model
+    from sketchify.hardware import cpu_model
 
     return f"{cpu_model()} x {os.cpu_count()}"

@@ -39,7 +39,7 @@ def style_rng(seed: int, scenario_id: str, stream: str) -> np.random.Generator:
 def make_goal(style: str, scenario: Any, seed: int, translate: Callable[[np.ndarray], np.ndarray],
               goal_dir: Path | None = None) -> np.ndarray | str:
     """The goal of ``style`` for ``scenario``: uint8 (H, W, 3) RGB, or the instruction."""
-    from sketchify.relabel.augment import goal_variants
+    from sketchify.goals.augment import goal_variants
 
     if style == "language":
         return scenario.instruction

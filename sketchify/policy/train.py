@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sketchify.atomic import atomic_write_bytes
+from sketchify.hardware import resolve_training_precision
 from sketchify.policy.action_tokenizer import ActionTokenizer
 from sketchify.policy.checkpoint import (
     PolicyCheckpoint,
@@ -49,7 +50,6 @@ from sketchify.policy.data import (
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
 from sketchify.policy.network import PolicyNetwork
-from sketchify.translate.precisions import resolve_training_precision
 
 POLICY_FILE = "policy.safetensors"
 OPTIMIZER_FILE = "optimizer.safetensors"

@@ -13,7 +13,7 @@ How the work is cut, and why the bytes do not depend on it (docs/design.md, "Rel
 * ``engines``: the local process pool or Ray run the parts; the job joins each shard's parts in
   order, atomically, and rewrites the manifest after each shard (``outdir``: the journal that
   ``--resume`` trusts, with the inputs' fingerprints).
-* ``samples`` builds a sample's members; ``augment`` is A; ``preview`` draws a contact sheet of
+* ``samples`` builds a sample's members; ``sketchify.goals.augment`` is A; ``preview`` draws a contact sheet of
   an output.
 """
 

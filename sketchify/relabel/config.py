@@ -5,10 +5,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
+from sketchify.hardware import PRECISIONS
 from sketchify.pipeline import Pipeline
 from sketchify.pools import usable_cores
 from sketchify.relabel.errors import RelabelError
-from sketchify.translate.precisions import PRECISIONS
 
 log = logging.getLogger("sketchify")
 
@@ -27,7 +27,7 @@ class RelabelConfig:
     workers: int | None = None  # None: the number of usable cores (local engine)
     seed: int = 0
     episodes_per_shard: int | None = None  # None: pipeline.output.episodes_per_shard
-    precision: str = "auto"  # one of sketchify.translate.precisions.PRECISIONS
+    precision: str = "auto"  # one of sketchify.hardware.PRECISIONS
     batch_size: int = 8  # goal frames per translator call, and episodes per work unit
     # torch threads per worker. Part of the output's identity, like the seed: the translator's
     # float reductions are split by thread, so 1 and 2 threads can differ by one grey level.

@@ -2,7 +2,7 @@
 
 Columns: first frame | goal image | the goal as the policy sees it (the stored sketch.png, with its
 kind) | line = T(goal) | colour = T(goal) colourised | Sobel edges of the goal. The last three are
-the undistorted variants of ``sketchify.relabel.augment.goal_variants``, so a row shows every kind A could
+the undistorted variants of ``sketchify.goals.augment.goal_variants``, so a row shows every kind A could
 have chosen beside the one it did.
 
 The line and colour columns need the translator T. It is the one given, else the one the manifest
@@ -24,9 +24,9 @@ import cv2
 import numpy as np
 
 from sketchify.errors import SketchifyError
+from sketchify.goals.augment import goal_variants
+from sketchify.hardware import PRECISIONS
 from sketchify.pipeline import AugmentConfig
-from sketchify.relabel.augment import goal_variants
-from sketchify.translate.precisions import PRECISIONS
 
 log = logging.getLogger("sketchify")
 

@@ -15,8 +15,8 @@ import numpy as np
 
 from sketchify.episodes.model import Episode, Frame
 from sketchify.errors import SketchifyError
+from sketchify.goals.augment import GoalSketch
 from sketchify.pipeline import Pipeline
-from sketchify.relabel.augment import GoalSketch
 from sketchify.relabel.errors import RelabelError
 
 META_VERSION = 1

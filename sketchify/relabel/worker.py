@@ -87,6 +87,7 @@ def header_info(spec: TranslatorSpec) -> TranslatorInfo | None:
     """What ``describe_translator`` says, from the checkpoint's safetensors header alone: no
     torch, no weights (None where only loading T can tell: legacy files, bare weights, a header
     T would refuse). A job run in-process then imports torch only if one of its goals needs T."""
+    from sketchify.hardware import resolve_translator_precision
     from sketchify.shards.writer import sha256_file
     from sketchify.translate.configs import (
         DEFAULT_CHECKPOINT,
@@ -94,7 +95,6 @@ def header_info(spec: TranslatorSpec) -> TranslatorInfo | None:
         describe_checkpoint,
         translatable,
     )
-    from sketchify.translate.precisions import resolve_translator_precision
 
     path = Path(spec.path) if spec.path is not None else DEFAULT_CHECKPOINT
     config = describe_checkpoint(path) if path.is_file() else None
@@ -193,7 +193,7 @@ def read_part(part: PartPlan, pipeline: Pipeline, seed: int) -> ReadAhead:
 def _make_without_t(rec: RecordingPlan, ep: Episode, pipeline: Pipeline, seed: int) -> Made | None:
     """The sample of an episode whose goal needs no T (None: it does, or its goal frame fails,
     which the worker reports in its place)."""
-    from sketchify.relabel.augment import choose_kind, needs_translator
+    from sketchify.goals.augment import choose_kind, needs_translator
 
     key = episode_key(rec, ep.id)
     if needs_translator(choose_kind(seed, key, pipeline.goal.mix)):
@@ -233,7 +233,7 @@ def _write_batch(
     """A sample (or a failure) per episode of ``pending``, in order; the goals that need T go
     through it in one call. An episode read ahead may come with its sample made (its goal needs
     no T): it is used as made, so both ways give the same bytes and failures."""
-    from sketchify.relabel.augment import choose_kind, needs_translator
+    from sketchify.goals.augment import choose_kind, needs_translator
 
     pipe, seed = settings.pipeline, settings.seed
     goals: list[tuple[str, GoalFrame | None, Made | None]] = []  # key, goal frame or made
@@ -281,7 +281,7 @@ def _goal_errors() -> tuple[type[Exception], ...]:
 
 def _make(g: GoalFrame, sketch: np.ndarray | None, pipe: Pipeline, seed: int, sha: str | None) -> Made:
     """A(goal) and the sample around it, or the failure to make them."""
-    from sketchify.relabel.augment import make_goal
+    from sketchify.goals.augment import make_goal
 
     try:
         goal = make_goal(g.rgb, sketch, seed, g.key, pipe.goal, pipe.augment)

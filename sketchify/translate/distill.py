@@ -43,11 +43,11 @@ from torch import nn
 from sketchify import __version__
 from sketchify.atomic import atomic_write_bytes
 from sketchify.errors import ConfigError
+from sketchify.hardware import PRECISIONS, resolve_training_precision
 from sketchify.translate.checkpoints import PreprocessConfig, save_translator
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.finetune import _panel, fscore
 from sketchify.translate.generators import GENERATORS, NORMS, GeneratorConfig, build_generator
-from sketchify.translate.precisions import PRECISIONS, resolve_training_precision
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.translator import Translator
 

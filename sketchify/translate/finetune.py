@@ -46,6 +46,7 @@ from torch import nn
 from sketchify import __version__
 from sketchify.atomic import atomic_write_bytes
 from sketchify.errors import ConfigError, located
+from sketchify.hardware import TRAIN_PRECISIONS, resolve_training_precision
 from sketchify.tensorfile import safetensors_bytes
 from sketchify.translate import checkpoints
 from sketchify.translate.data import (
@@ -67,7 +68,6 @@ from sketchify.translate.discriminators import (
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GENERATORS, NORMS, GeneratorConfig, build_generator
 from sketchify.translate.losses import GAN_MODES, GANLoss, mean_over_references, min_l1, real_pairs
-from sketchify.translate.precisions import TRAIN_PRECISIONS, resolve_training_precision
 
 log = logging.getLogger("sketchify")
 
@@ -345,7 +345,7 @@ def resolve_generator(cfg: FinetuneConfig) -> tuple[GeneratorConfig, dict[str, t
 
 
 def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    """None for fp32; bf16 when asked, or for ``auto`` where ``precisions.auto_compute`` says the
+    """None for fp32; bf16 when asked, or for ``auto`` where ``hardware.auto_compute`` says the
     hardware runs it natively."""
     resolved = resolve_training_precision(precision, str(device))
     return torch.bfloat16 if resolved == "bf16" else None

@@ -14,7 +14,7 @@ PIL-bicubic resize back to the input size.
 
 Speed: ``inference_mode``, channels_last bf16 weights and activations (statistics in fp32) on
 CPUs with AMX or AVX512-BF16 and on CUDA, all cores (``auto``: the one decision of
-``precisions.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
+``hardware.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
 ``fast`` (what ``auto`` picks on CPUs without fast bf16) stays in fp32 but runs the stride-1 3x3
 convs -- ~89% of a ResNet generator's FLOPs -- as Winograd F(8x8, 3x3) (``winograd.py``): 5.8x
 fewer multiplies there, outputs a few thousandths of a gray level from ``fp32`` on average; it runs
@@ -39,6 +39,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from sketchify.hardware import cpu_features, resolve_translator_precision
 from sketchify.pools import usable_cores as available_cores  # translate's name for it
 from sketchify.translate.backends.engine import (
     ResnetEngine,
@@ -55,7 +56,6 @@ from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translato
 from sketchify.translate.configs import DEFAULT_CHECKPOINT, TranslatorConfig, translatable
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
-from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import pass_order, resize_bicubic
 
 Step = Callable[[torch.Tensor], torch.Tensor]
@@ -70,7 +70,7 @@ def cpu_has_fast_bf16() -> bool:
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
-    """The translator's spelling of the one ``auto`` decision (``precisions.auto_compute``)."""
+    """The translator's spelling of the one ``auto`` decision (``hardware.auto_compute``)."""
     try:
         return resolve_translator_precision(precision, str(device))
     except ValueError as err:

@@ -24,7 +24,7 @@ def _no_translator(image: np.ndarray) -> np.ndarray:
 
 
 def test_line_color_sobel_are_what_relabel_makes(scenario) -> None:
-    from sketchify.relabel.augment import goal_variants
+    from sketchify.goals.augment import goal_variants
     from sketchify.translate import Translator
 
     t = Translator.load(None, num_threads=1)

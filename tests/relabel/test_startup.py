@@ -11,7 +11,7 @@ from pathlib import Path
 
 from relabel_fixtures import write_recording
 
-from sketchify.relabel.augment import choose_kind
+from sketchify.goals.augment import choose_kind
 from sketchify.relabel.config import RelabelConfig
 from sketchify.relabel.engines import forkserver
 from sketchify.relabel.outdir import ManifestJournal

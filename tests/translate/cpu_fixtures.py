@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sketchify.translate import precisions
+from sketchify import hardware
 
 BASE = "fpu sse sse2 ssse3 sse4_1 sse4_2 avx fma"
 CPUS = {  # /proc/cpuinfo flag lines of the project's machines, cut to what matters
@@ -22,4 +22,4 @@ def fake_cpu(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, flags: str) -> Non
     """Point the one detector at a two-core cpuinfo with these flags."""
     path = tmp_path / f"cpuinfo-{abs(hash(flags))}"
     path.write_text("".join(f"processor\t: {i}\nflags\t\t: {flags}\n\n" for i in range(2)))
-    monkeypatch.setattr(precisions, "CPUINFO", path)
+    monkeypatch.setattr(hardware, "CPUINFO", path)

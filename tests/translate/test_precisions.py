@@ -10,9 +10,7 @@ import pytest
 import torch
 from cpu_fixtures import BASE, CPUS, EXPECTED, fake_cpu
 
-from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-from sketchify.translate.generators import GeneratorConfig, build_generator
-from sketchify.translate.precisions import (
+from sketchify.hardware import (
     COMPUTE_TYPES,
     CpuFeatures,
     auto_compute,
@@ -20,6 +18,8 @@ from sketchify.translate.precisions import (
     resolve_training_precision,
     resolve_translator_precision,
 )
+from sketchify.translate.checkpoints import PreprocessConfig, save_translator
+from sketchify.translate.generators import GeneratorConfig, build_generator
 
 
 def test_parse_cpuinfo_reads_the_flags_every_core_has():

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from sketchify.relabel.config import RelabelConfig
 
-PRELOAD = ("sketchify.relabel.worker", "sketchify.episodes.reader", "sketchify.relabel.augment")
+PRELOAD = ("sketchify.relabel.worker", "sketchify.episodes.reader", "sketchify.goals.augment")
 TORCH_PRELOAD = ("torch", "sketchify.translate.translator")
 _BEGIN, _END = "sketchify.relabel.engines._preload_begin", "sketchify.relabel.engines._preload_end"
 

@@ -113,9 +113,9 @@ def load_backend(
 
 def _why_not_native(path: str | Path | None, precision: str, device: str) -> str:
     """Why ``NativeTranslator.load`` answered None, in one line."""
+    from sketchify.hardware import resolve_translator_precision
     from sketchify.translate.backends import native
     from sketchify.translate.backends.toomcook import DEFAULT_TILE
-    from sketchify.translate.precisions import resolve_translator_precision
 
     if str(device) != "cpu":
         return f"runs on the CPU only, not {device}"

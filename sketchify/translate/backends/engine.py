@@ -555,7 +555,7 @@ class NativeTranslator:
     def load(cls, path: str | Path | None, precision: str = "auto", device: str = "cpu",
              batch_size: int = 8, num_threads: int | None = None,
              resize: str | None = None) -> NativeTranslator | None:  # fmt: skip
-        from sketchify.translate.precisions import resolve_translator_precision
+        from sketchify.hardware import resolve_translator_precision
 
         if batch_size < 1 or str(device) != "cpu":
             return None

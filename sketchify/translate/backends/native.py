@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
+from sketchify.hardware import cpu_flags_line
 from sketchify.translate.backends.toomcook import R, matrices
 
 if TYPE_CHECKING:  # the trunk passes torch tensors; the engine never imports torch
@@ -128,7 +129,7 @@ def _transform(name: str, mat: np.ndarray, affine_relu: bool = False) -> str:
 def vector_width() -> int:
     """fp32 lanes per vector: 16 (one zmm) with AVX-512 -- 20-30% faster kernels there than
     eight, measured -- else 8 (one ymm, or two xmm)."""
-    from sketchify.translate.precisions import cpu_features
+    from sketchify.hardware import cpu_features
 
     return 16 if cpu_features().avx512f else 8
 
@@ -527,7 +528,7 @@ def _plan(m: int, width: int | None = None):
     compiler_id = f"{real}:{st.st_size}:{st.st_mtime_ns}"
     texts = [f"{name}\0{text}" for name, text in sorted(src.items())]
     key = hashlib.sha256(
-        "\0".join([*texts, compiler_id, " ".join(flags), _cpu_flags()]).encode()
+        "\0".join([*texts, compiler_id, " ".join(flags), cpu_flags_line()]).encode()
     ).hexdigest()[:24]
     return cc, flags, src, width, cache_dir() / f"winograd_f{m}_{key}.so"
 
@@ -538,19 +539,6 @@ def _lock(f) -> None:
     except ImportError:  # not POSIX: concurrent builders each rename a whole file anyway
         return
     fcntl.flock(f, fcntl.LOCK_EX)
-
-
-def _cpu_flags() -> str:
-    """The CPU's flags line (``-march=native`` builds for it): part of the cache key."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            if line.startswith(("flags", "Features")):
-                return line
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor()
 
 
 def _build(cc: str, flags: list[str], src: dict[str, str], out: Path) -> None:

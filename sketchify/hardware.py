@@ -1,4 +1,6 @@
-"""Precisions, and the one ``auto`` decision every stage makes from the same hardware facts.
+"""The machine, in one place: the CPU's real flags, its model name, and the one ``auto``
+precision decision every stage makes from them (the translator, relabel, finetune-gan, distill
+and the policy trainer), plus the flags line the native kernels' build is keyed by.
 
 Translator precisions (``translate``, ``relabel``, ``preview``): fp32: exact, conv for conv as
 PhotoSketch; fast: fp32 with Winograd 3x3 convs; bf16: bf16 weights and activations with fp32 norm
@@ -106,6 +108,20 @@ def cpu_model() -> str:
 
 def cpu_features() -> CpuFeatures:
     return _features_at(str(CPUINFO))
+
+
+def cpu_flags_line() -> str:
+    """The first core's flags line, verbatim (what ``-march=native`` builds for: part of the
+    native kernels' cache key); the processor's name off Linux."""
+    try:
+        for line in CPUINFO.read_text(errors="replace").splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor()
 
 
 def auto_compute(device: str = "cpu") -> str:

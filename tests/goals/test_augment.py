@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from sketchify.errors import ConfigError, SketchifyError
-from sketchify.pipeline import GOAL_KINDS, AugmentConfig, GoalConfig
-from sketchify.relabel import augment
-from sketchify.relabel.augment import (
+from sketchify.goals import augment
+from sketchify.goals.augment import (
     AugmentError,
     apply_params,
     choose_kind,
@@ -20,6 +19,7 @@ from sketchify.relabel.augment import (
     sobel_sketch,
     stroke_thickness,
 )
+from sketchify.pipeline import GOAL_KINDS, AugmentConfig, GoalConfig
 
 NO_DISTORTION = AugmentConfig(affine_p=0.0, perspective_p=0.0, stroke_p=0.0)
 ALL_DISTORTIONS = AugmentConfig(affine_p=1.0, perspective_p=1.0, stroke_p=1.0)
