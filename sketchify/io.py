@@ -26,6 +26,13 @@ def one_line(err: BaseException, limit: int = 300) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def typed_line(err: BaseException) -> str:
+    """``Type: first line of the message`` (just ``Type`` without one): for errors from a
+    library whose type says as much as its words (safetensors, torch.load)."""
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
 def encode_png(image: np.ndarray, *, rgb: bool = True) -> bytes:
     """uint8 gray (H, W) or colour (H, W, 3) -> PNG bytes with OpenCV's default settings.
     ``rgb``: colour arrives as RGB (False: already BGR, OpenCV's order)."""

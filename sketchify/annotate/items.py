@@ -78,11 +78,9 @@ def safe_name(text: str) -> str:
 
 def encode_png(rgb: np.ndarray) -> bytes:
     """RGB (or gray) uint8 -> PNG bytes."""
-    arr = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
-    if not ok:  # pragma: no cover - cv2 encodes any uint8 array
-        raise ImageDecodeError("PNG encoding failed")
-    return buf.tobytes()
+    from sketchify import io
+
+    return io.encode_png(rgb)
 
 
 # ---------------------------------------------------------------------------------------------

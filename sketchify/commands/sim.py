@@ -147,9 +147,9 @@ def _run_scenarios(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from sketchify.errors import UsageError
+    from sketchify.io import write_png
     from sketchify.sim.scenarios import MOVE_NEAR_VARIANTS, NAMED_SKILLS, make_scenario
     from sketchify.sim.scene import TASKS
-    from sketchify.sim.sketches import write_png
 
     if args.count < 1:
         raise UsageError(f"--count {args.count}: must be >= 1")
@@ -175,14 +175,9 @@ def _run_scenarios(args: argparse.Namespace) -> int:
 
 
 def _write_text(path, text: str) -> None:
-    import os
+    from sketchify.atomic import atomic_write_bytes
 
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, text.encode())
 
 
 def run(args: argparse.Namespace) -> int:

@@ -40,8 +40,9 @@ from sketchify.episodes.messages import (
     vector_of,
 )
 from sketchify.episodes.model import Episode, Frame, safe_id
-from sketchify.episodes.sources import TopicInfo, one_line, open_source
+from sketchify.episodes.sources import TopicInfo, open_source
 from sketchify.errors import SketchifyError
+from sketchify.io import one_line
 from sketchify.pipeline import Pipeline
 
 log = logging.getLogger("sketchify.episodes")

@@ -28,6 +28,7 @@ from typing import Any
 from sketchify.episodes.errors import RecordingError
 from sketchify.episodes.messages import ros2_type
 from sketchify.errors import SketchifyError
+from sketchify.io import one_line
 
 # handler(log_time_ns, decoded_message) -> True when it needs no more messages of its topic
 Handler = Callable[[int, Any], bool | None]
@@ -43,11 +44,6 @@ class TopicInfo:
     type: str  # ROS 2 form pkg/msg/Name, or the schema's own name (foxglove.CompressedImage)
     count: int | None  # None: not known before reading (an MCAP file without statistics)
     encoding: str  # message encoding: "cdr", "ros1", "protobuf", "json", ...
-
-
-def one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= 300 else text[:297] + "..."
 
 
 def open_source(path: Path, fmt: str) -> RosbagsSource | McapSource:

@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sketchify.sim.sketches import write_png
+from sketchify.io import write_png
 
 PANEL = 192  # displayed panel side (frames are upscaled)
 LABEL_H = 22

@@ -300,16 +300,13 @@ def translate_goals(translator: Any | None, samples: Iterable[Any]) -> list[np.n
 
 def write_png(path: str | Path, rgb: np.ndarray) -> None:
     """``rgb`` as a PNG at ``path``, written atomically."""
-    from sketchify.atomic import atomic_write_bytes
+    from sketchify import io
 
     path = Path(path)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:  # pragma: no cover - OpenCV failing on a plain uint8 image
-        raise PreviewError(f"{path}: PNG encoding failed")
     if not path.parent.is_dir():
         raise PreviewError(f"{path}: directory {path.parent} does not exist")
     try:
-        atomic_write_bytes(path, buf.tobytes())
+        io.write_png(path, rgb)
     except OSError as err:
         raise PreviewError(f"{path}: cannot write: {err}") from err
 

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sketchify.atomic import atomic_write_bytes
+from sketchify.io import write_png
 
 LINK_SHIFT = 24
 
@@ -138,15 +138,6 @@ def draw_sketch(
     if style.infill:
         return canvas[:, :, ::-1].copy()  # RGB
     return canvas[:, :, 0].copy()
-
-
-def write_png(path: Path, image: np.ndarray) -> None:
-    """Write a gray or RGB uint8 image as PNG atomically (temporary name, fsync, rename)."""
-    arr = image if image.ndim == 2 else image[:, :, ::-1]
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, buf.tobytes())
 
 
 def goal_and_sketches(

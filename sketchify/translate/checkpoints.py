@@ -33,6 +33,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from sketchify.io import typed_line
 from sketchify.translate.configs import (  # torch-free; PreprocessConfig re-exported
     PreprocessConfig,
     TranslatorConfig,
@@ -176,7 +177,7 @@ def _load_safetensors(path: Path, sha: str, config: GeneratorConfig | None) -> T
             tensors = {key: fh.get_tensor(key) for key in fh.keys()}  # noqa: SIM118 (not a dict)
     except Exception as err:  # SafetensorError, OSError: corrupt or truncated
         raise TranslatorError(
-            f"{path}: not a readable safetensors file ({_one_line(err)})"
+            f"{path}: not a readable safetensors file ({typed_line(err)})"
         ) from err
     extra = {k: v for k, v in tensors.items() if "/" in k}
     state = {k: v for k, v in tensors.items() if "/" not in k}
@@ -188,7 +189,7 @@ def _load_safetensors(path: Path, sha: str, config: GeneratorConfig | None) -> T
     try:
         stored, preprocess, training = parse_header(metadata)
     except (KeyError, ValueError, TypeError) as err:
-        raise TranslatorError(f"{path}: bad translator metadata ({_one_line(err)})") from err
+        raise TranslatorError(f"{path}: bad translator metadata ({typed_line(err)})") from err
     except TranslatorError as err:
         raise TranslatorError(f"{path}: bad translator metadata ({err})") from err
     return _from_state_dict(path, sha, state, config or stored, preprocess, training, extra, True)
@@ -221,12 +222,7 @@ def _load_failure(err: BaseException) -> str:
         if "global" in detail.lower():
             return "holds Python objects besides tensors; refusing to unpickle them"
         return detail.split(". ")[0].strip()
-    return _one_line(err).split(". ")[0]
-
-
-def _one_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {text[0] if text else ''}".rstrip(": ")
+    return typed_line(err).split(". ")[0]
 
 
 # ---------------------------------------------------------------------------- layouts

@@ -44,9 +44,11 @@ from sketchify import __version__
 from sketchify.atomic import atomic_write_bytes
 from sketchify.errors import ConfigError
 from sketchify.hardware import PRECISIONS, resolve_training_precision
+from sketchify.io import write_png
+from sketchify.plots import panel
 from sketchify.translate.checkpoints import PreprocessConfig, save_translator
 from sketchify.translate.errors import TranslatorError
-from sketchify.translate.finetune import _panel, fscore
+from sketchify.translate.finetune import fscore
 from sketchify.translate.generators import GENERATORS, NORMS, GeneratorConfig, build_generator
 from sketchify.translate.resample import resize_bicubic
 from sketchify.translate.translator import Translator
@@ -425,10 +427,10 @@ def loss_curve(losses: np.ndarray, rows: Sequence[dict[str, Any]]) -> np.ndarray
     w, h = 480, 300
     canvas = np.full((h, 2 * w, 3), 255, np.uint8)
     steps = np.arange(1, len(losses) + 1, dtype=np.float64)
-    _panel(canvas[:, :w], "weighted L1 to the teacher", steps, losses.astype(np.float64), True)
+    panel(canvas[:, :w], "weighted L1 to the teacher", steps, losses.astype(np.float64), True)
     xs = np.array([r["step"] for r in rows], np.float64)
     ys = np.array([r["heldout_fscore"] for r in rows], np.float64)
-    _panel(canvas[:, w:], "held-out F-score vs teacher", xs, ys, False)
+    panel(canvas[:, w:], "held-out F-score vs teacher", xs, ys, False)
     return canvas
 
 
@@ -448,7 +450,4 @@ def sample_grid(images: np.ndarray, teacher: np.ndarray, student: np.ndarray) ->
 
 
 def _png(path: Path, bgr: np.ndarray) -> None:
-    ok, data = cv2.imencode(".png", bgr)
-    if not ok:
-        raise TranslatorError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, data.tobytes())
+    write_png(path, bgr, rgb=False)

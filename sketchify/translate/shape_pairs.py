@@ -16,6 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sketchify.io import write_png
+
 SHAPES = ("circle", "ellipse", "rectangle", "triangle", "polygon")
 
 
@@ -136,7 +138,4 @@ def write_shape_pairs(
 
 
 def _write_png(path: Path, pixels: np.ndarray) -> None:
-    ok, data = cv2.imencode(".png", pixels)
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    path.write_bytes(data.tobytes())
+    write_png(path, pixels, rgb=False)  # BGR or gray, as OpenCV takes it

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import numpy as np
 
 from sketchify.hardware import cpu_flags_line
+from sketchify.io import one_line
 from sketchify.translate.backends.toomcook import R, matrices
 
 if TYPE_CHECKING:  # the trunk passes torch tensors; the engine never imports torch
@@ -474,7 +475,7 @@ def kernels(m: int) -> Kernels | None:
     except BuildError as err:
         reason = str(err)
     except (OSError, subprocess.SubprocessError, ValueError) as err:  # a read-only cache, ...
-        reason = " ".join(str(err).split()) or type(err).__name__
+        reason = one_line(err)
     _WHY[m] = reason
     log.warning("native kernels unavailable: %s; the torch fast path runs instead", reason)
     return None
