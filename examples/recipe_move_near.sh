@@ -2,7 +2,7 @@
 # The loop that closes: simulator demonstrations -> relabel -> train-policy -> eval, for one skill
 # (move_near), on 2 CPU cores in under 30 minutes. Usage: examples/recipe_move_near.sh OUT
 #
-# Choices (README "Closing the loop" has the figures):
+# Choices (docs/experiments/recipe_move_near.md has the figures):
 #   - 500 demonstrations at 128 px with DART noise (--noise 0.01: the executed moves are
 #     perturbed, the recorded labels stay the expert's); 40% with the hand starting anywhere
 #     over the counter (--wide-start 0.4), so the way in is shown from where a policy drifts to,

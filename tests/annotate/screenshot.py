@@ -45,7 +45,7 @@ def traced_strokes(sketch_path: Path, min_length: float = 25.0) -> list[list[tup
 
 
 def shrink_png(png: bytes) -> bytes:
-    """A palette PNG (256 colours) small enough for the README."""
+    """A palette PNG (256 colours) small enough for docs/annotate.md."""
     from PIL import Image
 
     image = Image.open(io.BytesIO(png)).convert("RGB")

@@ -1,5 +1,5 @@
 """examples/recipe_move_near.sh runs end to end (tiny sizes: its flags and stages, not its score;
-the README has the full run's figures)."""
+docs/experiments/recipe_move_near.md has the full run's figures)."""
 
 from __future__ import annotations
 

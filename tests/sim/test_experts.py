@@ -1,4 +1,4 @@
-"""Each skill's scripted expert succeeds on seeded scenes (few seeds here; the README's
+"""Each skill's scripted expert succeeds on seeded scenes (few seeds here; benchmarks/RESULTS.md's
 `sketchify sim experts --episodes 20` is the full >= 90% measurement)."""
 
 import pytest
