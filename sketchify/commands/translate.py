@@ -18,6 +18,7 @@ from sketchify.translate.backends import BACKENDS
 HELP = "images -> line sketches with the translator T (pix2pix / PhotoSketch)"
 FAST_EXIT = True  # every sketch is fsynced when run returns; no children (see cli.py)
 
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "images", nargs="*", metavar="IMAGE", help="image files, or directories of them"

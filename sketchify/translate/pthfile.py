@@ -10,6 +10,10 @@ tensors (``torch._utils._rebuild_tensor_v2`` / ``_rebuild_parameter`` over typed
 numpy arrays) and plain containers. Any other global is refused (``PthError``), as
 ``torch.load(weights_only=True)`` refuses it: an untrusted file cannot run code here. Callers
 that get ``PthError`` leave the file to ``torch.load``, which words the refusal.
+
+Used only where torch is absent: the native backend (``backends/engine.py``) loads a ``.pth``
+with it so that ``sketchify translate`` never imports torch; wherever torch is loaded anyway
+(``checkpoints.py``), ``torch.load(weights_only=True)`` reads the file instead.
 """
 
 from __future__ import annotations
