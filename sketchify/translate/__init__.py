@@ -22,6 +22,10 @@ _EXPORTS = {
     "save_translator": "sketchify.translate.checkpoints",
     "export_translator": "sketchify.translate.checkpoints",
     "resize_bicubic": "sketchify.translate.resample",
+    "Backend": "sketchify.translate.backends",
+    "load_backend": "sketchify.translate.backends",
+    "TranslateFiles": "sketchify.translate.files",
+    "translate_files": "sketchify.translate.files",
 }
 
 __all__ = sorted(_EXPORTS)
