@@ -1,7 +1,8 @@
 """Small file helpers every stage shares: one-line errors, PNG files (with a text chunk),
 JSON lines. Atomic replacement itself is ``atomic.py``; everything here that writes uses it.
 
-OpenCV (``cv2``) is imported where a PNG is encoded, so importing this module stays cheap.
+numpy and OpenCV are imported where a PNG is encoded, so importing this module stays cheap (the
+recording readers import it before relabel's forkserver starts).
 """
 
 from __future__ import annotations
@@ -9,12 +10,13 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from zlib import crc32
 
-import numpy as np
-
 from sketchify.atomic import atomic_write_bytes
+
+if TYPE_CHECKING:
+    import numpy as np
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -37,6 +39,7 @@ def encode_png(image: np.ndarray, *, rgb: bool = True) -> bytes:
     """uint8 gray (H, W) or colour (H, W, 3) -> PNG bytes with OpenCV's default settings.
     ``rgb``: colour arrives as RGB (False: already BGR, OpenCV's order)."""
     import cv2
+    import numpy as np
 
     arr = image[:, :, ::-1] if rgb and image.ndim == 3 else image
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
