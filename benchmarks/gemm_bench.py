@@ -19,9 +19,9 @@ import time
 
 import torch
 
-from sketchify.translate import native
-from sketchify.translate.precisions import cpu_features, cpu_model
-from sketchify.translate.winograd import DEFAULT_TILE, transformed_filters
+from sketchify.hardware import cpu_features, cpu_model
+from sketchify.translate.backends import native
+from sketchify.translate.backends.winograd import DEFAULT_TILE, transformed_filters
 
 
 def parse_args() -> argparse.Namespace:
@@ -55,8 +55,8 @@ def main() -> None:
     ours, theirs = torch.empty(t, points, c), torch.empty(t, points, c)
 
     def run_ours(i: int) -> None:
-        k.gemm_points(v.data_ptr(), c, points * c, packed[i].data_ptr(), c * c, ours.data_ptr(),
-                      c, points * c, points, t, c, c)  # fmt: skip
+        k.gemm_points(a=v, sa=c, lda=points * c, b=packed[i], sb=c * c, c=ours, sc=c,
+                      ldc=points * c, points=points, rows=t, cols=c, depth=c)  # fmt: skip
 
     def run_bmm(i: int) -> None:
         torch.bmm(v.permute(1, 0, 2), plain[i], out=theirs.permute(1, 0, 2))

@@ -44,7 +44,7 @@ def make_goal(style: str, scenario: Any, seed: int, translate: Callable[[np.ndar
     ``view`` (the policy's goal view, relabel's [goal] view) the goal shows that square of the
     frame at ``size`` pixels, made as relabel made the training goals: T and Sobel run on the
     cut-out, a drawn goal (free-hand, annotated) is cut from the whole frame's drawing."""
-    from sketchify.relabel.augment import goal_variants, view_crop
+    from sketchify.goals.augment import goal_variants, view_crop
 
     if style == "language":
         return scenario.instruction

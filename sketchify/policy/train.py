@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sketchify.atomic import atomic_write_bytes
+from sketchify.hardware import resolve_training_precision
 from sketchify.policy.action_tokenizer import ActionTokenizer
 from sketchify.policy.checkpoint import (
     PolicyCheckpoint,
@@ -50,7 +51,6 @@ from sketchify.policy.data import (
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
 from sketchify.policy.network import PolicyNetwork
-from sketchify.translate.precisions import resolve_training_precision
 
 POLICY_FILE = "policy.safetensors"
 RAW_FILE = "policy-raw.safetensors"  # with --ema: the weights being trained (policy.safetensors: their average)

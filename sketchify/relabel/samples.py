@@ -15,8 +15,8 @@ import numpy as np
 
 from sketchify.episodes.model import Episode, Frame
 from sketchify.errors import SketchifyError
+from sketchify.goals.augment import GoalSketch
 from sketchify.pipeline import Pipeline
-from sketchify.relabel.augment import GoalSketch
 from sketchify.relabel.errors import RelabelError
 
 META_VERSION = 1
@@ -71,7 +71,7 @@ class SampleHead:
 
 
 def goal_frame(path: str, key: str, ep: Episode, pipeline: Pipeline) -> GoalFrame:
-    from sketchify.relabel.augment import view_crop
+    from sketchify.goals.augment import view_crop
 
     index = ep.goal_index(pipeline.goal.frame)
     rgb = ep.frames[index].rgb(pipeline.source.max_pixels)

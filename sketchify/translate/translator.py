@@ -14,7 +14,7 @@ PIL-bicubic resize back to the input size.
 
 Speed: ``inference_mode``, channels_last bf16 weights and activations (statistics in fp32) on
 CPUs with AMX or AVX512-BF16 and on CUDA, all cores (``auto``: the one decision of
-``precisions.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
+``hardware.auto_compute``, shared with relabel, finetune-gan and train-policy). Precision
 ``fast`` (what ``auto`` picks on CPUs without fast bf16) stays in fp32 but runs the stride-1 3x3
 convs -- ~89% of a ResNet generator's FLOPs -- as Winograd F(8x8, 3x3) (``winograd.py``): 5.8x
 fewer multiplies there, outputs a few thousandths of a gray level from ``fp32`` on average; it runs
@@ -39,10 +39,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from sketchify.hardware import cpu_features, resolve_translator_precision
 from sketchify.pools import usable_cores as available_cores  # translate's name for it
-from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
-from sketchify.translate.configs import DEFAULT_CHECKPOINT, translatable
-from sketchify.translate.engine import (
+from sketchify.translate.backends.engine import (
     ResnetEngine,
     as_rgb,
     normalized,
@@ -50,13 +49,14 @@ from sketchify.translate.engine import (
     supports,
     to_uint8,
 )
+from sketchify.translate.backends.native import Kernels, kernels
+from sketchify.translate.backends.trunk import FusedResnetTrunk, NativeNorm, fusable
+from sketchify.translate.backends.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
+from sketchify.translate.checkpoints import TranslatorCheckpoint, load_translator
+from sketchify.translate.configs import DEFAULT_CHECKPOINT, TranslatorConfig, translatable
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, ResnetBlock, UnetSkipConnectionBlock
-from sketchify.translate.native import Kernels, kernels
-from sketchify.translate.precisions import cpu_features, resolve_translator_precision
 from sketchify.translate.resample import pass_order, resize_bicubic
-from sketchify.translate.trunk import FusedResnetTrunk, NativeNorm, fusable
-from sketchify.translate.winograd import DEFAULT_TILE, TapConv, WinogradConv3x3
 
 Step = Callable[[torch.Tensor], torch.Tensor]
 
@@ -70,7 +70,7 @@ def cpu_has_fast_bf16() -> bool:
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
-    """The translator's spelling of the one ``auto`` decision (``precisions.auto_compute``)."""
+    """The translator's spelling of the one ``auto`` decision (``hardware.auto_compute``)."""
     try:
         return resolve_translator_precision(precision, str(device))
     except ValueError as err:
@@ -293,6 +293,7 @@ class Translator:
         batch_size: int = 8,
         num_threads: int | None = None,
         per_image_forward: bool | None = None,
+        native_kernels: bool = True,
     ) -> None:
         if batch_size < 1:
             raise TranslatorError(f"batch_size must be >= 1, not {batch_size}")
@@ -312,7 +313,8 @@ class Translator:
             torch.set_num_threads(self.threads)
         self.dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         fast_cpu = self.precision == "fast" and self.device.type == "cpu"
-        self.native = kernels(DEFAULT_TILE) if fast_cpu else None
+        # native_kernels=False: plain torch (``--backend torch``), the reference the others match
+        self.native = kernels(DEFAULT_TILE) if fast_cpu and native_kernels else None
         # every layer on the native kernels where they can run this generator (engine.py; the
         # same bits as NativeTranslator, which runs it without torch), else the torch steps
         self._engine = None
@@ -341,10 +343,12 @@ class Translator:
         config: GeneratorConfig | None = None,
         per_image_forward: bool | None = None,
         resize: str | None = None,
+        native_kernels: bool = True,
     ) -> Translator:
         """Load ours (.safetensors) or a legacy .pth; ``path=None`` is the bundled default.
 
-        ``resize`` overrides the checkpoint's resampling (``bicubic`` | ``bicubic-pillow12``).
+        ``resize`` overrides the checkpoint's resampling (``bicubic`` | ``bicubic-pillow12``);
+        ``native_kernels=False`` keeps ``fast`` on plain torch (``backends.load_backend``).
         """
         if path is None:
             if not DEFAULT_CHECKPOINT.is_file():
@@ -360,14 +364,15 @@ class Translator:
             except TranslatorError as err:
                 raise TranslatorError(f"--resize: {err}") from err
             ckpt = dataclasses.replace(ckpt, preprocess=preprocess)
-        return cls(ckpt, precision, device, batch_size, num_threads, per_image_forward)
+        return cls(ckpt, precision, device, batch_size, num_threads, per_image_forward,
+                   native_kernels)
 
     @property
     def sha256(self) -> str:
         return self.checkpoint.sha256
 
     @property
-    def config(self) -> dict[str, Any]:
+    def config(self) -> TranslatorConfig:
         cfg = self.checkpoint.config()
         cfg["inference"] = {"precision": self.precision, "device": str(self.device)}
         return cfg

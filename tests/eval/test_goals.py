@@ -24,7 +24,7 @@ def _no_translator(image: np.ndarray) -> np.ndarray:
 
 
 def test_line_color_sobel_are_what_relabel_makes(scenario) -> None:
-    from sketchify.relabel.augment import goal_variants
+    from sketchify.goals.augment import goal_variants
     from sketchify.translate import Translator
 
     t = Translator.load(None, num_threads=1)
@@ -80,7 +80,7 @@ def test_h3_freehand_is_drawn_without_the_distractors() -> None:
 def test_goals_with_a_view_are_made_as_relabel_makes_them(scenario) -> None:
     """A policy whose shards were relabelled with [goal] view gets its goals made from that
     square at that size: T and Sobel on the cut-out, a drawing cut from the whole frame's."""
-    from sketchify.relabel.augment import goal_variants, view_crop
+    from sketchify.goals.augment import goal_variants, view_crop
 
     view, size = (0.25, 0.25, 0.5), 96
     cut = view_crop(np.array(scenario.goal_image), view, size)

@@ -11,7 +11,7 @@ from sketchify.errors import ConfigError
 from sketchify.pipeline import GoalConfig, Pipeline, pipeline_from_dict
 from sketchify.policy.preprocess import centre_box, crop_resize, relative_to
 from sketchify.relabel import RelabelConfig, relabel
-from sketchify.relabel.augment import view_crop
+from sketchify.goals.augment import view_crop
 from sketchify.shards import open_shards, read_manifest
 
 VIEW = (0.25, 0.25, 0.5)

@@ -8,18 +8,19 @@ import sys
 import numpy as np
 import pytest
 import torch
+from native_required import kernels8  # noqa: F401  (a fixture)
 from torch.nn import functional as F
 
-from sketchify.translate import engine, native
+from sketchify.translate.backends import engine, native
+from sketchify.translate.backends.engine import NativeTranslator, ResnetEngine, normalized, supports
 from sketchify.translate.checkpoints import PreprocessConfig, save_translator
-from sketchify.translate.engine import NativeTranslator, ResnetEngine, normalized, supports
 from sketchify.translate.errors import TranslatorError
 from sketchify.translate.generators import GeneratorConfig, build_generator
 from sketchify.translate.translator import Translator
 
 K = native.kernels(8)
-needs_compiler = pytest.mark.skipif(K is None, reason="no C compiler for the native kernels")
-pytestmark = needs_compiler
+# fails (never skips) where the kernels should build and do not (native_required.py)
+pytestmark = pytest.mark.usefixtures("kernels8")
 
 
 def _net(norm: str = "batch", ngf: int = 16, dropout: bool = False, blocks: str = "resnet_6blocks"):
@@ -116,15 +117,14 @@ def test_few_output_conv_folds_its_reflection_padding(k, w):
     bias = np.array([0.5, -0.25], np.float32)
     y = np.empty((2, h, w), np.float32)
     packed = np.ascontiguousarray(wt.transpose(0, 2, 3, 1))
-    K.conv_few(x.ctypes.data, h, w, c, packed.ctypes.data, k, 2, p, bias.ctypes.data,
-               y.ctypes.data)  # fmt: skip
+    K.conv_few(x=x, h=h, w=w, c=c, weight=packed, k=k, cout=2, p=p, bias=bias, y=y)
     xt = F.pad(torch.from_numpy(x).permute(2, 0, 1)[None], (p, p, p, p), mode="reflect")
     want = F.conv2d(xt, torch.from_numpy(wt), torch.from_numpy(bias))[0].numpy()
     assert np.abs(y - want).max() <= 1e-4
 
 
 def test_winograd_filters_are_float64_rounded_once():
-    from sketchify.translate.winograd import transformed_filters
+    from sketchify.translate.backends.winograd import transformed_filters
 
     w = torch.randn(2 * K.panel, 24, 3, 3)
     for panel in (K.panel, None):
@@ -237,7 +237,7 @@ def test_translate_command_runs_without_torch(tmp_path, kind):
         rgb = cv2.cvtColor(cv2.imread(str(src / f"im{i}.png")), cv2.COLOR_BGR2RGB)
         sketch = cv2.imread(str(out / f"im{i}.png"), cv2.IMREAD_GRAYSCALE)
         assert np.array_equal(sketch, full.translate([rgb])[0])
-    from sketchify.commands.translate import _png_text
+    from sketchify.translate.files import sketch_provenance as _png_text
 
     assert '"kernels":"engine"' in _png_text(out / "im0.png")
 

@@ -21,11 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from sketchify.translate.engine import Norm, Trunk, TrunkBlock, TrunkConv, per_thread
+from sketchify.translate.backends.engine import Norm, Trunk, TrunkBlock, TrunkConv, per_thread
+from sketchify.translate.backends.native import Kernels
+from sketchify.translate.backends.toomcook import DEFAULT_TILE
+from sketchify.translate.backends.winograd import transformed_filters
 from sketchify.translate.generators import ResnetBlock
-from sketchify.translate.native import Kernels
-from sketchify.translate.toomcook import DEFAULT_TILE
-from sketchify.translate.winograd import transformed_filters
 
 
 def _as64(t: torch.Tensor | None) -> np.ndarray | None:
@@ -131,10 +131,10 @@ class NativeNorm:
                 or not x.is_contiguous(memory_format=torch.channels_last)):  # fmt: skip
             return self.fallback(x)
         stats = np.empty((3, c))
-        for i in range(b):
-            at = x.data_ptr() + 4 * i * x.stride(0)
-            self.k.norm_stats(at, h, w, w * c, c, c, stats.ctypes.data)
+        for i in range(b):  # sample i's (H, W, C) pixels, channels-last
+            where = {"x": x, "x_at": i * x.stride(0), "h": h, "w": w, "sxh": w * c, "sxw": c,
+                     "c": c}  # fmt: skip
+            self.k.norm_stats(**where, stats=stats)
             scale, shift = self.norm.affine(stats, h * w)
-            self.k.norm_apply(at, h, w, w * c, c, c, scale.ctypes.data, shift.ctypes.data,
-                              int(self.relu))  # fmt: skip
+            self.k.norm_apply(**where, scale=scale, shift=shift, relu=self.relu)
         return x
