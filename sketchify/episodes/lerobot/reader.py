@@ -1,0 +1,200 @@
+"""DatasetReader: a dataset's episodes in index order, read ahead of the caller."""
+
+from __future__ import annotations
+
+import logging
+import weakref
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sketchify.episodes.errors import RecordingError
+from sketchify.episodes.lerobot.choice import choose, feature_names
+from sketchify.episodes.lerobot.errors import EpisodeFailure
+from sketchify.episodes.lerobot.jpeg import JpegEncoder
+from sketchify.episodes.lerobot.metadata import (
+    KEY_COLUMN,
+    STAMP_COLUMN,
+    VIDEO_COLUMNS,
+    EpisodeEntry,
+    LeRobotDataset,
+)
+from sketchify.episodes.lerobot.readahead import read_ahead
+from sketchify.episodes.lerobot.rows import Tables, episode_rows
+from sketchify.episodes.lerobot.video import VideoFrames, match_frames
+from sketchify.episodes.model import Episode, Frame, safe_id
+from sketchify.pipeline import Pipeline
+
+log = logging.getLogger("sketchify.episodes")
+
+
+def _jpeg_bytes(item: Episode | EpisodeFailure) -> int:
+    return sum(len(f.data) for f in item.frames) if isinstance(item, Episode) else 0
+
+
+class DatasetReader:
+    """Reads a dataset's episodes in index order, keeping the current video file open."""
+
+    # Episodes read ahead of the caller: relabel's batch of goals (8), within a memory bound.
+    AHEAD_EPISODES = 8
+    AHEAD_BYTES = 256 << 20
+
+    def __init__(self, root: Path, pipeline: Pipeline) -> None:
+        self.ds = LeRobotDataset(root)
+        self.pipeline = pipeline
+        self.choice = choose(self.ds, pipeline)
+        if self.choice.camera_error is not None:
+            raise self.choice.camera_error
+        if self.choice.action_error is not None:
+            raise self.choice.action_error
+        cols = ["timestamp", "episode_index", "frame_index", "task_index", STAMP_COLUMN, self.choice.action]
+        if self.choice.state:
+            cols.append(self.choice.state)
+        if self.ds.features[self.choice.camera or ""].get("dtype") == "image":
+            cols.append(self.choice.camera)
+        self.tables = Tables([c for c in cols if c])
+        self._video: VideoFrames | None = None
+        self._jpeg = JpegEncoder(pipeline.output.jpeg_quality)
+        self._reads: weakref.WeakSet[Iterator[Any]] = weakref.WeakSet()
+        self.base_id = safe_id(root.resolve().name)
+
+    def close_video(self) -> None:
+        if self._video is not None:
+            self._video.close()
+            self._video = None
+
+    def close(self) -> None:
+        for episodes in list(self._reads):  # their helpers use the video and the encoder
+            episodes.close()
+        self.close_video()
+        self._jpeg.close()
+
+    def __enter__(self) -> DatasetReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __iter__(self) -> Iterator[Episode | EpisodeFailure]:
+        return self.read(None)
+
+    def read(self, select: tuple[int, int] | None) -> Iterator[Episode | EpisodeFailure]:
+        """The episodes (a [start, stop) slice of the metadata's), a failure for each bad one.
+
+        They are read on a helper thread, a few episodes ahead of the caller, so that decoding
+        goes on while the caller works on what it was given (relabel writes its shard).
+        """
+        chosen = self.ds.episodes if select is None else self.ds.episodes[select[0] : select[1]]
+        episodes = read_ahead(self._read_one, chosen, self.AHEAD_EPISODES, self.AHEAD_BYTES, _jpeg_bytes)
+        self._reads.add(episodes)
+        yield from episodes
+
+    def _read_one(self, ep: EpisodeEntry) -> Episode | EpisodeFailure:
+        try:
+            return self.episode(ep)
+        except EpisodeFailure as err:  # reported against the dataset, naming the file
+            where = Path(err.path)
+            rel = where.relative_to(self.ds.root) if where.is_relative_to(self.ds.root) else where
+            return EpisodeFailure(self.ds.root, f"{rel}: {err.reason}", episode=self.episode_id(ep))
+
+    def episode_id(self, ep: EpisodeEntry) -> str:
+        key = ep.extra.get(KEY_COLUMN)
+        return key if isinstance(key, str) and key else f"{self.base_id}_{ep.index:06d}"
+
+    def episode(self, ep: EpisodeEntry) -> Episode:
+        ds, choice = self.ds, self.choice
+        rows = episode_rows(ds, ep, choice, self.tables)
+        assert choice.camera is not None and choice.action is not None
+        if ds.features[choice.camera].get("dtype") == "image":
+            frames = self._image_frames(ep, choice.camera)
+        else:
+            frames = self._video_frames(ep, choice.camera, rows.timestamps)
+        instruction = self.pipeline.language.text
+        if instruction is None:
+            instruction = ep.tasks[0] if ep.tasks else ds.tasks.get(rows.task_index) if rows.task_index is not None else None
+        meta = {
+            "recording": str(ds.root),
+            "format": "lerobot",
+            "codebase_version": ds.version,
+            "episode_index": ep.index,
+            "image_topic": choice.camera,
+            "action_topic": choice.action,
+            "state_topic": choice.state,
+            "fps": ds.fps,
+            "tasks": list(ep.tasks),
+            "dropped_frames": 0,
+        }
+        dim = rows.actions.shape[1]
+        return Episode(
+            id=self.episode_id(ep),
+            source=(str(ds.root),),
+            stamps_ns=rows.stamps_ns,
+            frames=tuple(frames),
+            actions=np.ascontiguousarray(rows.actions),
+            action_names=feature_names(ds, choice.action, dim, "a"),
+            state=None if rows.state is None else np.ascontiguousarray(rows.state),
+            state_names=() if rows.state is None else feature_names(ds, choice.state or "", rows.state.shape[1], "s"),
+            instruction=instruction,
+            meta=meta,
+        )
+
+    def _video_frames(self, ep: EpisodeEntry, camera: str, ts: np.ndarray) -> list[Frame]:
+        span = ep.videos.get(camera)
+        if span is None:
+            cols = ", ".join(f"videos/{camera}/{c}" for c in VIDEO_COLUMNS)
+            raise EpisodeFailure(self.ds.root / "meta" / "episodes", f"episode {ep.index}: no {cols}")
+        if not span.path.is_file():
+            raise EpisodeFailure(span.path, f"episode {ep.index}: video missing (expected from the video_path template)")
+        if self._video is None or self._video.path != span.path:
+            self.close_video()
+            self._video = VideoFrames(span.path)
+        half = 0.5 / self.ds.fps
+        origin = self._video.origin  # where the file's first frame is: 0 unless a writer offset it
+        targets = origin + span.from_s + ts
+        end = origin + span.to_s if span.to_s is not None else None
+        h, w = ep.extra.get("sketchify/height"), ep.extra.get("sketchify/width")
+        crop = (int(h), int(w)) if h and w else None
+        decoded = self._video.span(origin + span.from_s, end, half, lambda f: self._jpeg.submit(f, crop))
+        if end is None:  # v2.1: one episode per file
+            self.close_video()
+        picked = match_frames(decoded, targets, half, span.path, ep.index)
+        return [Frame(format="jpeg", data=job.result()) for job in picked]
+
+    def _image_frames(self, ep: EpisodeEntry, camera: str) -> list[Frame]:
+        """``image`` features: PNG / JPEG bytes in the parquet, passed through untouched."""
+        from sketchify.episodes.images import sniff_format
+
+        table, names = self.tables.table(ep.data_path)
+        if camera not in names:
+            raise EpisodeFailure(ep.data_path, f"episode {ep.index}: parquet without declared column {camera}")
+        mask = np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)) == ep.index
+        frames = []
+        for cell in table.filter(mask).column(camera).to_pylist():
+            data = cell.get("bytes") if isinstance(cell, dict) else cell
+            if not isinstance(data, bytes | bytearray) or not data:
+                raise EpisodeFailure(ep.data_path, f"episode {ep.index}: {camera} has no image bytes")
+            fmt = sniff_format(bytes(data))
+            if fmt is None:
+                raise EpisodeFailure(ep.data_path, f"episode {ep.index}: {camera} bytes are neither JPEG nor PNG")
+            frames.append(Frame(format=fmt, data=bytes(data)))
+        return frames
+
+
+def iter_dataset(
+    root: Path, pipeline: Pipeline, select: tuple[int, int] | None = None
+) -> Iterator[Episode | EpisodeFailure]:
+    """The dataset's episodes in index order (``select``: a slice of them), or a failure in
+    place of each bad one."""
+    with DatasetReader(root, pipeline) as reader:
+        yield from reader.read(select)
+
+
+def read_dataset(root: Path, pipeline: Pipeline) -> tuple[list[Episode], list[RecordingError]]:
+    """Every readable episode of the dataset, and one failure per episode that is not."""
+    episodes: list[Episode] = []
+    failures: list[RecordingError] = []
+    for item in iter_dataset(root, pipeline):
+        (failures if isinstance(item, RecordingError) else episodes).append(item)
+    return episodes, failures
