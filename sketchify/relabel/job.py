@@ -54,6 +54,7 @@ class RelabelSummary:
     reused_shards: int
     workers: frozenset[tuple[str, int]] = frozenset()  # (host, pid) of the processes that ran parts
     peak_rss_kb: int = 0  # the largest peak RSS of those processes
+    dropped_no_frame: int = 0  # trailing rows of short videos, left out of their samples
 
     @property
     def exit_code(self) -> int:
@@ -61,9 +62,10 @@ class RelabelSummary:
 
     def line(self) -> str:
         reused = f" ({self.reused_shards} reused)" if self.reused_shards else ""
+        dropped = f"; {self.dropped_no_frame} rows without a video frame dropped" if self.dropped_no_frame else ""
         return (
             f"relabelled {self.episodes} episodes, {self.steps} steps into {self.shards} shards"
-            f"{reused}; {self.failures} failures; {self.seconds:.1f} s"
+            f"{reused}; {self.failures} failures{dropped}; {self.seconds:.1f} s"
         )
 
 
@@ -191,6 +193,9 @@ def _finish(
         "steps": sum(e["steps"] for e in ordered),
         "failures": len(failures),
     }
+    dropped = sum(int(e.get("dropped_no_frame", 0)) for e in ordered)
+    if dropped:
+        manifest["totals"]["dropped_no_frame"] = dropped
     write_failures(out, failures)
     write_manifest(out, manifest)
     return RelabelSummary(
@@ -202,6 +207,7 @@ def _finish(
         reused_shards=reused,
         workers=frozenset(ran),
         peak_rss_kb=max(ran.values(), default=0),
+        dropped_no_frame=dropped,
     )
 
 

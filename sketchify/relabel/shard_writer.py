@@ -81,6 +81,7 @@ class PartWriter:
     shard: Path
     keys: list[str] = field(default_factory=list)
     steps: int = 0
+    dropped_no_frame: int = 0  # trailing rows of a short video, left out of its sample
     _file: io.BufferedWriter | None = None
 
     def __enter__(self) -> PartWriter:
@@ -114,6 +115,7 @@ class PartWriter:
             raise ShardError(f"{self.shard}: cannot write shard: {err}") from err
         self.keys.append(k)
         self.steps += len(ep)
+        self.dropped_no_frame += int(ep.meta.get("dropped_no_frame") or 0)
 
     def __exit__(self, exc_type, exc, tb) -> None:
         f, self._file = self._file, None
@@ -142,6 +144,7 @@ class PartResult:
     pid: int  # the process that wrote it
     host: str
     peak_rss_kb: int = 0  # that process's peak resident memory so far
+    dropped_no_frame: int = 0
 
 
 def assemble_shard(
@@ -174,7 +177,8 @@ def assemble_shard(
         with contextlib.suppress(OSError):
             src.unlink()
     keys = [k for p in parts for k in p.keys]
-    return {
+    dropped = sum(p.dropped_no_frame for p in parts)
+    entry: dict[str, object] = {
         "name": name,
         "sha256": digest.hexdigest(),
         "bytes": size,
@@ -184,6 +188,9 @@ def assemble_shard(
         "recordings": list(labels),
         "failures": [f.to_dict() for p in parts for f in p.failures],
     }
+    if dropped:  # listed only where rows went: shards of recordings without them keep their manifest bytes
+        entry["dropped_no_frame"] = dropped
+    return entry
 
 
 def _copy(src: Path, dst: io.BufferedWriter, digest: hashlib._Hash) -> int:

@@ -157,6 +157,7 @@ def run_part(settings: WorkerSettings, part: PartPlan, read_ahead: str | None = 
         pid=os.getpid(),
         host=socket.gethostname(),
         peak_rss_kb=_peak_rss_kb(),
+        dropped_no_frame=writer.dropped_no_frame,
     )
 
 

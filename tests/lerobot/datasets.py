@@ -95,10 +95,11 @@ def _table(columns: list[dict]) -> pa.Table:
 
 
 def write_video(
-    path: Path, episodes: list[int], spec: Spec, camera: int, first_pts: int = 0
+    path: Path, episodes: list[int], spec: Spec, camera: int, first_pts: int = 0, skip: frozenset[int] = frozenset()
 ) -> list[tuple[float, float]]:
     """Episodes back to back in one mp4; their (from, to) timestamps (counted from the first
-    frame; ``first_pts`` > 0 starts the stream late, as some muxers do)."""
+    frame; ``first_pts`` > 0 starts the stream late, as some muxers do). ``skip``: frame numbers
+    of the file that are left out (the time goes on: a hole in the video)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     spans = []
     with av.open(str(path), "w", format="mp4") as c:
@@ -119,6 +120,8 @@ def write_video(
                 frame = av.VideoFrame.from_ndarray(frame_pixels(ep, t, camera, spec.size), format="rgb24")
                 frame.pts = pts + first_pts
                 pts += 1
+                if frame.pts - first_pts in skip:
+                    continue
                 for p in s.encode(frame):
                     c.mux(p)
         for p in s.encode():
@@ -195,3 +198,22 @@ def write_v21(root: Path, spec: Spec = Spec()) -> Path:
 def _mk(path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def edit_episodes_meta(root: Path, edit) -> None:
+    """Rewrite a v3.0 dataset's ``meta/episodes`` rows with ``edit(row)`` (in place)."""
+    path = root / "meta/episodes/chunk-000/file-000.parquet"
+    rows = pq.read_table(path).to_pylist()
+    for row in rows:
+        edit(row)
+    pq.write_table(pa.Table.from_pylist(rows), path)
+
+
+def inclusive_ends(root: Path, spec: Spec) -> None:
+    """``to_timestamp`` as the last frame's time (some writers), not the segment's end (LeRobot)."""
+
+    def edit(row: dict) -> None:
+        for cam in spec.cameras:
+            row[f"videos/{cam}/to_timestamp"] -= 1 / spec.fps
+
+    edit_episodes_meta(root, edit)

@@ -45,11 +45,11 @@ from sketchify.episodes.lerobot.metadata import (
 from sketchify.episodes.lerobot.readahead import read_ahead
 from sketchify.episodes.lerobot.reader import DatasetReader, iter_dataset, read_dataset
 from sketchify.episodes.lerobot.rows import Rows, episode_rows
-from sketchify.episodes.lerobot.video import VideoFrames, match_frames
+from sketchify.episodes.lerobot.video import VideoFrames, match_frames, spare_rows
 
 __all__ = [
     "CAMERA_DTYPES", "INFO", "KEY_COLUMN", "STAMP_COLUMN", "Choice", "DatasetReader", "EpisodeEntry",
     "EpisodeFailure", "JpegEncoder", "LeRobotDataset", "LeRobotTopicError", "Rows", "VideoFrames",
     "VideoSpan", "choose", "episode_rows", "feature_names", "inspect_dataset", "is_lerobot_root",
-    "iter_dataset", "jfif_planes", "match_frames", "read_ahead", "read_dataset",
+    "iter_dataset", "jfif_planes", "match_frames", "read_ahead", "read_dataset", "spare_rows",
 ]

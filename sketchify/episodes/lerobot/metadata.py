@@ -3,9 +3,10 @@ or video file is opened)."""
 
 from __future__ import annotations
 
+import bisect
 import json
 import string
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,11 @@ class VideoSpan:
     path: Path
     from_s: float
     to_s: float | None  # None: to the end of the file (v2.1)
+    # The earliest segment of the same file and the start of the one after this, from every
+    # episode's metadata: writers disagree on whether to_s is the end of the segment or its
+    # last frame's time, so the next segment's start is what keeps its frames out of this one.
+    first_s: float = 0.0
+    next_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -132,7 +138,7 @@ class LeRobotDataset:
         rows = self._v3_rows() if self.v3 else read_jsonl(
             self.root / "meta" / "episodes.jsonl", ("episode_index", "length")
         )
-        entries = [self._entry(row) for row in rows]
+        entries = _with_neighbours([self._entry(row) for row in rows])
         entries.sort(key=lambda e: e.index)
         if not entries:
             raise RecordingError(self.root, "no episodes in meta/episodes")
@@ -185,6 +191,25 @@ class LeRobotDataset:
                 videos[key] = VideoSpan(path, 0.0, None)
         extra = {k: v for k, v in row.items() if k.startswith("sketchify/")}
         return EpisodeEntry(index, int(row["length"]), tasks, data, videos, extra)
+
+
+def _with_neighbours(entries: list[EpisodeEntry]) -> list[EpisodeEntry]:
+    """The entries with each span's ``first_s`` and ``next_s`` among the spans of its file."""
+    starts: dict[Path, list[float]] = {}
+    for e in entries:
+        for span in e.videos.values():
+            starts.setdefault(span.path, []).append(span.from_s)
+    for path in starts:
+        starts[path] = sorted(set(starts[path]))
+    out = []
+    for e in entries:
+        videos = {}
+        for key, span in e.videos.items():
+            froms = starts[span.path]
+            after = bisect.bisect_right(froms, span.from_s)
+            videos[key] = replace(span, first_s=froms[0], next_s=froms[after] if after < len(froms) else None)
+        out.append(replace(e, videos=videos))
+    return out
 
 
 def read_parquet(path: Path, columns: list[str] | None) -> Any:

@@ -23,7 +23,7 @@ from sketchify.episodes.lerobot.metadata import (
 )
 from sketchify.episodes.lerobot.readahead import read_ahead
 from sketchify.episodes.lerobot.rows import Tables, episode_rows
-from sketchify.episodes.lerobot.video import VideoFrames, match_frames
+from sketchify.episodes.lerobot.video import VideoFrames, match_frames, spare_rows
 from sketchify.episodes.model import Episode, Frame, safe_id
 from sketchify.pipeline import Pipeline
 
@@ -111,6 +111,13 @@ class DatasetReader:
             frames = self._image_frames(ep, choice.camera)
         else:
             frames = self._video_frames(ep, choice.camera, rows.timestamps)
+        dropped = len(rows.timestamps) - len(frames)
+        if dropped:  # a video a frame or two short: its last rows go, as rows without an action do
+            log.warning(
+                "%s: episode %d: its last %d of %d rows have no video frame (video shorter than the episode): dropped",
+                self.ds.root, ep.index, dropped, len(rows.timestamps),
+            )  # fmt: skip
+            rows = rows.head(len(frames))
         instruction = self.pipeline.language.text
         if instruction is None:
             instruction = ep.tasks[0] if ep.tasks else ds.tasks.get(rows.task_index) if rows.task_index is not None else None
@@ -124,7 +131,8 @@ class DatasetReader:
             "state_topic": choice.state,
             "fps": ds.fps,
             "tasks": list(ep.tasks),
-            "dropped_frames": 0,
+            "dropped_frames": dropped,
+            "dropped_no_frame": dropped,
         }
         dim = rows.actions.shape[1]
         return Episode(
@@ -150,16 +158,27 @@ class DatasetReader:
         if self._video is None or self._video.path != span.path:
             self.close_video()
             self._video = VideoFrames(span.path)
-        half = 0.5 / self.ds.fps
-        origin = self._video.origin  # where the file's first frame is: 0 unless a writer offset it
-        targets = origin + span.from_s + ts
-        end = origin + span.to_s if span.to_s is not None else None
+        video = self._video
+        frame_s, half = 1.0 / self.ds.fps, 0.5 / self.ds.fps
+        # A row's frame is the one nearest from_timestamp + timestamp, within half a frame (as
+        # LeRobot asks for it). A stream that starts late (B-frame delay without an edit list)
+        # moves every frame by its start time, unless the rows already count from there.
+        shift = video.origin if span.first_s + ts[0] + half < video.origin else 0.0
+        targets = shift + span.from_s + ts
+        stop = None
+        if span.to_s is not None:
+            # to_timestamp is the segment's end (LeRobot) or its last frame's time (other
+            # writers): a frame of margin past it takes both; the next segment's first frame
+            # is left to it, and a row past to_timestamp still gets its frame if one is there.
+            stop = max(shift + span.to_s + frame_s, targets[-1]) + half
+            if span.next_s is not None:
+                stop = min(stop, shift + span.next_s - half)
         h, w = ep.extra.get("sketchify/height"), ep.extra.get("sketchify/width")
         crop = (int(h), int(w)) if h and w else None
-        decoded = self._video.span(origin + span.from_s, end, half, lambda f: self._jpeg.submit(f, crop))
-        if end is None:  # v2.1: one episode per file
+        decoded = video.span(float(targets[0]), stop, half, lambda f: self._jpeg.submit(f, crop))
+        if stop is None:  # v2.1: one episode per file
             self.close_video()
-        picked = match_frames(decoded, targets, half, span.path, ep.index)
+        picked = match_frames(decoded, targets, half, span.path, ep.index, spare_rows(len(ts)))
         return [Frame(format="jpeg", data=job.result()) for job in picked]
 
     def _image_frames(self, ep: EpisodeEntry, camera: str) -> list[Frame]:

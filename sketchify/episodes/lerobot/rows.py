@@ -42,13 +42,18 @@ class Tables:
         return self._cache[path]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Rows:
     timestamps: np.ndarray  # float64 (T,) seconds from the episode start
     stamps_ns: np.ndarray  # int64 (T,)
     actions: np.ndarray  # float32 (T, A)
     state: np.ndarray | None  # float32 (T, S)
     task_index: int | None
+
+    def head(self, n: int) -> Rows:
+        """The first ``n`` rows."""
+        state = None if self.state is None else self.state[:n]
+        return Rows(self.timestamps[:n], self.stamps_ns[:n], self.actions[:n], state, self.task_index)
 
 
 def episode_rows(ds: LeRobotDataset, ep: EpisodeEntry, choice: Choice, tables: Tables) -> Rows:

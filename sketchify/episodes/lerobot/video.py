@@ -43,8 +43,9 @@ class VideoFrames:
     def close(self) -> None:
         self.container.close()
 
-    def span(self, start_s: float, end_s: float | None, half: float, convert: Any) -> list[tuple[float, Any]]:
-        """(time, convert(frame)) of every frame with start - half <= time < end - half.
+    def span(self, start_s: float, stop_s: float | None, half: float, convert: Any) -> list[tuple[float, Any]]:
+        """(time, convert(frame)) of every frame with start - half <= time < stop (None: to the
+        end of the file). The first frame at or past ``stop_s`` is kept for the next call.
 
         Frames are converted as they are decoded: a decoded frame held back pins a decoder
         buffer, and converting a frame while it is still in cache is several times faster.
@@ -58,9 +59,12 @@ class VideoFrames:
             self._seek(start_s)
             pending = None
         try:
-            if pending is not None and pending[0] >= lo:
-                out.append((pending[0], convert(pending[1])))
             self._pending = None
+            if pending is not None and pending[0] >= lo:
+                if stop_s is not None and pending[0] >= stop_s:  # not this segment's either
+                    self._pending = pending
+                    return out
+                out.append((pending[0], convert(pending[1])))
             assert self._iter is not None
             for frame in self._iter:
                 if frame.time is None:
@@ -68,7 +72,7 @@ class VideoFrames:
                 t = float(frame.time)
                 if t < lo:
                     continue
-                if end_s is not None and t >= end_s - half:
+                if stop_s is not None and t >= stop_s:
                     self._pending = (t, frame)  # the next episode's first frame
                     break
                 out.append((t, convert(frame)))
@@ -90,9 +94,13 @@ class VideoFrames:
 
 
 def match_frames(
-    frames: list[tuple[float, Any]], targets: np.ndarray, half: float, where: Path, ep: int
+    frames: list[tuple[float, Any]], targets: np.ndarray, half: float, where: Path, ep: int, spare: int = 0
 ) -> list[Any]:
-    """For each target time the nearest decoded frame, which must lie within half a frame."""
+    """For each target time the nearest decoded frame, which must lie within half a frame.
+
+    Up to ``spare`` trailing targets past the last frame may have none (a video a frame or two
+    short): the list then stops before them. Any other target without a frame fails the episode.
+    """
     if not frames:
         raise EpisodeFailure(where, f"episode {ep}: no video frames at {targets[0]:.3f} s or after (video shorter than the episode)")
     times = np.asarray([t for t, _ in frames])
@@ -104,9 +112,17 @@ def match_frames(
     bad = np.flatnonzero(err > half + 1e-6)
     if bad.size:
         k = int(bad[0])
-        raise EpisodeFailure(
-            where,
-            f"episode {ep}: no frame within half a frame of {targets[k]:.4f} s (row {k} of {len(targets)}; "
-            f"video frames {times[0]:.3f}..{times[-1]:.3f} s): video shorter than the episode",
-        )
+        trailing = bad.size == len(targets) - k and targets[k] > times[-1]
+        if not trailing or bad.size > spare or k == 0:
+            raise EpisodeFailure(
+                where,
+                f"episode {ep}: no frame within half a frame of {targets[k]:.4f} s (row {k} of {len(targets)}; "
+                f"video frames {times[0]:.3f}..{times[-1]:.3f} s): video shorter than the episode",
+            )
+        pos = pos[:k]
     return [frames[int(i)][1] for i in pos]
+
+
+def spare_rows(length: int) -> int:
+    """Trailing rows an episode may lose to a short video: 2 frames, or 1% of a long episode."""
+    return max(2, length // 100)
