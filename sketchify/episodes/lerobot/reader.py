@@ -182,23 +182,38 @@ class DatasetReader:
         return [Frame(format="jpeg", data=job.result()) for job in picked]
 
     def _image_frames(self, ep: EpisodeEntry, camera: str) -> list[Frame]:
-        """``image`` features: PNG / JPEG bytes in the parquet, passed through untouched."""
+        """``image`` features: PNG / JPEG bytes in the parquet (raw bytes, or HF datasets'
+        ``{bytes, path}`` struct, a path alone read relative to the dataset root), untouched."""
         from sketchify.episodes.images import sniff_format
 
         table, names = self.tables.table(ep.data_path)
         if camera not in names:
             raise EpisodeFailure(ep.data_path, f"episode {ep.index}: parquet without declared column {camera}")
         mask = np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)) == ep.index
+        rows = table.filter(mask)
+        if "frame_index" in names:  # in the rows' order (episode_rows sorts them so too)
+            rows = rows.take(np.argsort(rows.column("frame_index").to_numpy(zero_copy_only=False), kind="stable"))
         frames = []
-        for cell in table.filter(mask).column(camera).to_pylist():
-            data = cell.get("bytes") if isinstance(cell, dict) else cell
-            if not isinstance(data, bytes | bytearray) or not data:
-                raise EpisodeFailure(ep.data_path, f"episode {ep.index}: {camera} has no image bytes")
-            fmt = sniff_format(bytes(data))
+        for cell in rows.column(camera).to_pylist():
+            data = self._image_bytes(ep, camera, cell)
+            fmt = sniff_format(data)
             if fmt is None:
                 raise EpisodeFailure(ep.data_path, f"episode {ep.index}: {camera} bytes are neither JPEG nor PNG")
-            frames.append(Frame(format=fmt, data=bytes(data)))
+            frames.append(Frame(format=fmt, data=data))
         return frames
+
+    def _image_bytes(self, ep: EpisodeEntry, camera: str, cell: Any) -> bytes:
+        data = cell.get("bytes") if isinstance(cell, dict) else cell
+        if isinstance(data, bytes | bytearray) and data:
+            return bytes(data)
+        where = cell.get("path") if isinstance(cell, dict) else None
+        if isinstance(where, str) and where:
+            path = Path(where) if Path(where).is_absolute() else self.ds.root / where
+            try:
+                return path.read_bytes()
+            except OSError as err:
+                raise EpisodeFailure(path, f"episode {ep.index}: {camera} image: {err.strerror or err}") from None
+        raise EpisodeFailure(ep.data_path, f"episode {ep.index}: {camera} has no image bytes")
 
 
 def iter_dataset(
