@@ -18,6 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--camera-key", default="observation.images.top",
         help="feature name of the observation video (default observation.images.top)",
     )  # fmt: skip
+    p.add_argument(
+        "--goal", choices=("sketch", "image", "both"), default="both",
+        help="goal video keys to write: observation.images.goal_sketch, observation.images.goal_image or both (default both)",
+    )  # fmt: skip
     p.add_argument("--robot-type", default=None, help="info.json robot_type (default null)")
     p.add_argument("--overwrite", action="store_true", help="replace DEST if it holds files")
 
@@ -27,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = ExportConfig(
         shards=args.shards, dest=args.dest, fps=args.fps, vcodec=args.vcodec,
-        camera_key=args.camera_key, robot_type=args.robot_type, overwrite=args.overwrite,
+        camera_key=args.camera_key, robot_type=args.robot_type, overwrite=args.overwrite, goal=args.goal,
     )  # fmt: skip
     print(export_lerobot(config).line())
     return 0

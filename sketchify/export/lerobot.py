@@ -43,6 +43,8 @@ VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.m
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 GOAL_IMAGE = "observation.images.goal_image"
 GOAL_SKETCH = "observation.images.goal_sketch"
+# ``--goal``: which goal video keys are written (a sketch-only policy needs no goal image).
+GOAL_KEYS = {"both": (GOAL_IMAGE, GOAL_SKETCH), "sketch": (GOAL_SKETCH,), "image": (GOAL_IMAGE,)}
 STAMP = "sketchify.stamp_ns"
 MB = 1024 * 1024
 
@@ -62,8 +64,11 @@ class ExportConfig:
     video_files_size_in_mb: float = 200
     overwrite: bool = False
     progress: bool = True
+    goal: str = "both"  # "sketch" | "image" | "both": the goal video keys written
 
     def __post_init__(self) -> None:
+        if self.goal not in GOAL_KEYS:
+            raise ExportError(f"goal {self.goal!r}: must be one of {', '.join(GOAL_KEYS)}")
         if self.vcodec not in CODECS:
             raise ExportError(f"vcodec {self.vcodec!r}: must be one of {', '.join(CODECS)}")
         if self.fps is not None and self.fps < 1:
@@ -188,11 +193,9 @@ class _Writer:
         self.state_dim = first.state.shape[1] if first.state is not None else 0
         self.action_names = list(first.meta.get("action_names") or [f"a{i}" for i in range(self.action_dim)])
         self.state_names = list(first.meta.get("state_names") or [f"s{i}" for i in range(self.state_dim)])
-        self.shapes = {
-            config.camera_key: first.frames[0].shape,
-            GOAL_IMAGE: first.goal_image.shape,
-            GOAL_SKETCH: first.goal_sketch.shape,
-        }
+        self.goal_keys = GOAL_KEYS[config.goal]
+        self.shapes = {config.camera_key: first.frames[0].shape}
+        self.shapes.update({key: _goal_picture(first, key).shape for key in self.goal_keys})
         self.videos: dict[str, VideoFile] = {}
         self.video_files = dict.fromkeys(self.shapes, 0)
         self.data_file, self.data_rows, self.data_bytes = 0, [], 0
@@ -215,8 +218,8 @@ class _Writer:
             row.update(self._add_video(key, frames))
         ep_stats = {k: st.vector_stats(v.reshape(n, -1)) for k, v in cols.items()}
         ep_stats[self.config.camera_key] = st.image_stats(ep.frames)
-        ep_stats[GOAL_IMAGE] = st.image_stats([ep.goal_image], repeated=n)
-        ep_stats[GOAL_SKETCH] = st.image_stats([ep.goal_sketch], repeated=n)
+        for key in self.goal_keys:
+            ep_stats[key] = st.image_stats([_goal_picture(ep, key)], repeated=n)
         for feature, values in sorted(ep_stats.items()):
             for name, value in values.items():
                 row[f"stats/{feature}/{name}"] = np.asarray(value).tolist()  # (3, 1, 1) for cameras
@@ -235,7 +238,7 @@ class _Writer:
             raise ExportError(f"{where}: {ep.actions.shape[1]} action dims, the first sample has {self.action_dim}")
         if (ep.state is not None) != self.has_state or (ep.state is not None and ep.state.shape[1] != self.state_dim):
             raise ExportError(f"{where}: state differs from the first sample's (a LeRobot feature has one shape)")
-        for key, pics in ((self.config.camera_key, ep.frames), (GOAL_IMAGE, [ep.goal_image]), (GOAL_SKETCH, [ep.goal_sketch])):
+        for key, pics in ((self.config.camera_key, ep.frames), *((k, [_goal_picture(ep, k)]) for k in self.goal_keys)):
             bad = next((p.shape for p in pics if p.shape != self.shapes[key]), None)
             if bad is not None:
                 raise ExportError(f"{where}: {key} image of {bad}, the first sample's is {self.shapes[key]}")
@@ -257,7 +260,7 @@ class _Writer:
 
     def _pictures(self, ep: _Episode) -> dict[str, list[np.ndarray]]:
         n = len(ep.frames)
-        return {self.config.camera_key: ep.frames, GOAL_IMAGE: [ep.goal_image] * n, GOAL_SKETCH: [ep.goal_sketch] * n}
+        return {self.config.camera_key: ep.frames, **{k: [_goal_picture(ep, k)] * n for k in self.goal_keys}}
 
     def _add_data(self, cols: dict[str, np.ndarray]) -> dict[str, int]:
         size = sum(v.nbytes for v in cols.values())
@@ -386,9 +389,13 @@ class _Writer:
             "sketchify": {
                 "tool": f"sketchify {__version__}",
                 "export": {k: v for k, v in asdict(cfg).items() if k not in ("dest", "progress", "overwrite")},
-                "goal_keys": {"goal_image": GOAL_IMAGE, "goal_sketch": GOAL_SKETCH},
+                "goal_keys": {k.removeprefix("observation.images."): k for k in self.goal_keys},
             },
         }
+
+
+def _goal_picture(ep: _Episode, key: str) -> np.ndarray:
+    return ep.goal_image if key == GOAL_IMAGE else ep.goal_sketch
 
 
 def _table(cols: dict[str, np.ndarray]) -> Any:

@@ -15,6 +15,7 @@ import pytest
 from sketchify.cli import main
 from sketchify.export import ExportConfig, ExportError, export_lerobot
 from sketchify.export import stats as st
+from sketchify.export.lerobot import GOAL_IMAGE, GOAL_SKETCH
 from sketchify.shards import open_shards
 
 REPO = Path(__file__).resolve().parents[2]
@@ -194,3 +195,92 @@ def test_files_roll_over_at_the_size_and_chunk_limits(example_shards, tmp_path):
     back = read_recording(dest)
     assert [e.id for e in back] == [s.key for s in samples]
     assert all(np.array_equal(e.actions, s.actions) for e, s in zip(back, samples, strict=True))
+
+
+GOALS = {"sketch": {GOAL_SKETCH}, "image": {GOAL_IMAGE}, "both": {GOAL_IMAGE, GOAL_SKETCH}}
+
+
+@pytest.mark.parametrize("goal", sorted(GOALS))
+def test_goal_writes_only_the_chosen_goal_keys(small_shards, tmp_path, goal):
+    """``--goal sketch`` gives a sketch-only training set: no goal image anywhere (features,
+    videos, episode columns, stats), and the dataset still loads from the format's description."""
+    dest = tmp_path / "ds"
+    assert main(["export", "lerobot", str(small_shards), str(dest), "--goal", goal]) == 0
+    info = json.loads((dest / "meta/info.json").read_text())
+    want = {"observation.images.top"} | GOALS[goal]
+    assert {k for k, f in info["features"].items() if f["dtype"] == "video"} == want
+    assert {p.name for p in (dest / "videos").iterdir()} == want
+    absent = {GOAL_IMAGE, GOAL_SKETCH} - GOALS[goal]
+    columns = pq.read_schema(next((dest / "meta/episodes").rglob("*.parquet"))).names
+    assert not [c for c in columns if any(c.startswith((f"videos/{k}/", f"stats/{k}/")) for k in absent)]
+    assert set(json.loads((dest / "meta/stats.json").read_text())) == set(info["features"])
+    assert set(info["sketchify"]["goal_keys"].values()) == GOALS[goal]
+    samples = list(open_shards(small_shards))
+    episodes = _load(dest)
+    assert [len(e["observation.images.top"]) for e in episodes] == [len(s) for s in samples]
+    for sample, ep in zip(samples, episodes, strict=True):
+        h, w = ep["row"]["sketchify/height"], ep["row"]["sketchify/width"]
+        if GOAL_SKETCH in want:
+            assert psnr(ep[GOAL_SKETCH][-1][:h, :w], sample.sketch_rgb()) > 30
+        if GOAL_IMAGE in want:
+            assert psnr(ep[GOAL_IMAGE][-1][:h, :w], sample.goal_rgb()) > 35
+
+
+def _policy_features(features: dict) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """LeRobot's ``dataset_to_policy_features``, written from its description: cameras are
+    VISUAL (C, H, W) from (H, W, C) with names [..., "channels"], ``observation.*`` STATE,
+    ``action`` ACTION; the bookkeeping columns are no policy feature."""
+    out = {}
+    for key, ft in features.items():
+        shape = tuple(ft["shape"])
+        if ft["dtype"] in ("image", "video"):
+            assert len(shape) == 3 and ft["names"][2] in ("channel", "channels"), key
+            out[key] = ("VISUAL", (shape[2], shape[0], shape[1]))
+        elif key == "observation.environment_state":
+            out[key] = ("ENV", shape)
+        elif key.startswith("observation"):
+            out[key] = ("STATE", shape)
+        elif key.startswith("action"):
+            out[key] = ("ACTION", shape)
+    return out
+
+
+@pytest.fixture(scope="module")
+def state_shards(tmp_path_factory) -> Path:
+    """Shards with ``observation.state`` (ACT's robot state), relabelled from a dataset the
+    tests write."""
+    from datasets import Spec, write_v3
+
+    root = write_v3(tmp_path_factory.mktemp("state") / "demo", Spec(cameras=("cam",), codec="mpeg4"))
+    out = tmp_path_factory.mktemp("state_shards") / "out"
+    assert _relabel(root, out) == 0
+    return out
+
+
+@pytest.mark.parametrize("goal", ["sketch", "both"])
+def test_exported_features_are_what_lerobots_policies_expect(state_shards, tmp_path, goal):
+    """What ACT (and LeRobot's other policies) read from a dataset's metadata: image inputs as
+    video keys under ``observation.images.``, ``observation.state`` and ``action`` with one
+    name per dimension, and mean/std/min/max stats for every feature they normalise (checked
+    without installing lerobot, a multi-GB install)."""
+    dest = tmp_path / "ds"
+    export_lerobot(ExportConfig(str(state_shards), str(dest), goal=goal, progress=False))
+    info = json.loads((dest / "meta/info.json").read_text())
+    stats = json.loads((dest / "meta/stats.json").read_text())
+    policy = _policy_features(info["features"])
+    visual = sorted(k for k, (kind, _) in policy.items() if kind == "VISUAL")
+    assert visual == sorted({"observation.images.top"} | GOALS[goal])
+    assert all(k.startswith("observation.images.") for k in visual)
+    assert {k for k, (kind, _) in policy.items() if kind == "STATE"} == {"observation.state"}
+    assert {k for k, (kind, _) in policy.items() if kind == "ACTION"} == {"action"}
+    for key in ("observation.state", "action"):
+        ft = info["features"][key]
+        assert ft["dtype"] == "float32" and len(ft["names"]) == ft["shape"][0] and all(isinstance(n, str) for n in ft["names"])
+    for key, (kind, shape) in policy.items():
+        for stat in ("mean", "std", "min", "max"):
+            value = np.asarray(stats[key][stat], np.float64)
+            assert value.shape == ((shape[0], 1, 1) if kind == "VISUAL" else shape), (key, stat)
+            assert np.all(np.isfinite(value))
+        if kind == "VISUAL":  # pixels scaled to [0, 1], as LeRobot's image stats are
+            assert np.min(stats[key]["min"]) >= 0 and np.max(stats[key]["max"]) <= 1
+    assert set(stats) == set(info["features"])
