@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -36,12 +37,44 @@ class SourceConfig:
     time: str = "header"  # "header" (message stamp, log time when absent) | "log"
     max_pixels: int = 50_000_000  # larger images are refused (decompression bombs)
     strict: bool = False  # non-monotonic timestamps are an error instead of a warning
+    # Several cameras: each listed topic (LeRobot: camera key) goes into the shards with its own
+    # frames; ``goal_camera`` (a listed topic or its camera name; None: the first) makes the goal.
+    image_topics: tuple[str, ...] | None = None
+    goal_camera: str | None = None
 
     def __post_init__(self) -> None:
+        if self.image_topics is not None:
+            object.__setattr__(self, "image_topics", tuple(self.image_topics))
+            _check_cameras(self)
+        elif self.goal_camera is not None:
+            _fail("source.goal_camera", self.goal_camera, "needs source.image_topics")
         if self.time not in ("header", "log"):
             _fail("source.time", self.time, 'must be "header" or "log"')
         if self.max_pixels <= 0:
             _fail("source.max_pixels", self.max_pixels, "must be positive")
+
+
+def camera_name(topic: str) -> str:
+    """A camera's name in shard member names (``obs.<camera>.NNNN.jpg``): the topic or camera key
+    without LeRobot's ``observation.images.`` prefix, letters, digits, ``_`` and ``-`` only (a
+    dot would end a WebDataset key's extension early, a slash would make a folder in the tar)."""
+    bare = topic.removeprefix("observation.images.")
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", bare).strip("_") or "camera"
+
+
+def _check_cameras(source: SourceConfig) -> None:
+    topics = source.image_topics or ()
+    if not topics:
+        _fail("source.image_topics", list(topics), "needs at least one topic")
+    if source.image_topic is not None:
+        _fail("source.image_topic", source.image_topic, "give either image_topic or image_topics")
+    names = [camera_name(t) for t in topics]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            other = topics[names.index(name)]
+            _fail("source.image_topics", list(topics), f"{other} and {topics[i]} both make camera name {name!r}")
+    if source.goal_camera is not None and source.goal_camera not in (*topics, *names):
+        _fail("source.goal_camera", source.goal_camera, f"not one of source.image_topics ({', '.join(topics)})")
 
 
 @dataclass(frozen=True)
@@ -178,11 +211,35 @@ class Pipeline:
     name: str = "default"
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict, echoed into every output (manifest, checkpoints)."""
-        return _jsonable(dataclasses.asdict(self))
+        """Plain JSON-able dict, echoed into every output (manifest, checkpoints). Keys added
+        after the first manifests are listed only when set, so a pipeline that does not use
+        them echoes the same bytes as before (a one-camera relabel's manifest included)."""
+        out = _jsonable(dataclasses.asdict(self))
+        for section, key in _LISTED_WHEN_SET:
+            if out[section][key] is None:
+                del out[section][key]
+        return out
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The topics (camera keys) of a several-camera pipeline, as listed; () for one camera."""
+        return self.source.image_topics or ()
+
+    @property
+    def goal_topic(self) -> str | None:
+        """The topic of the camera that makes the goal: ``goal_camera``, else the first listed."""
+        topics, goal = self.source.image_topics, self.source.goal_camera
+        if not topics:
+            return self.source.image_topic
+        if goal is None:
+            return topics[0]
+        return goal if goal in topics else next(t for t in topics if camera_name(t) == goal)
 
     def replace(self, **sections: Any) -> Pipeline:
         return dataclasses.replace(self, **sections)
+
+
+_LISTED_WHEN_SET = (("source", "image_topics"), ("source", "goal_camera"))
 
 
 def _jsonable(value: Any) -> Any:

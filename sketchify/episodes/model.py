@@ -77,6 +77,10 @@ class Episode:
     state_names: tuple[str, ...] = ()
     instruction: str | None = None
     meta: Mapping[str, Any] = field(default_factory=dict)
+    # Several cameras: every camera's frames by camera name (``pipeline.camera_name``), frame t of
+    # each at stamps_ns[t]; ``frames`` is the goal camera's (``goal_camera``). Empty: one camera.
+    views: Mapping[str, tuple[Frame, ...]] = field(default_factory=dict)
+    goal_camera: str | None = None
 
     def __post_init__(self) -> None:
         if not _SAFE_ID.match(self.id):
@@ -98,9 +102,28 @@ class Episode:
                 raise EpisodeError(f"{self.id}: state must be float32 ({t}, S)")
         object.__setattr__(self, "source", tuple(str(s) for s in self.source))
         object.__setattr__(self, "frames", tuple(self.frames))
+        if self.views:
+            views = {str(k): tuple(v) for k, v in self.views.items()}
+            for name, frames in views.items():
+                if not _SAFE_ID.match(name):
+                    raise EpisodeError(f"{self.id}: camera name {name!r} is not safe (letters, digits, _ -)")
+                if len(frames) != t:
+                    raise EpisodeError(f"{self.id}: camera {name} has {len(frames)} frames, the episode {t}")
+            if self.goal_camera not in views:
+                raise EpisodeError(f"{self.id}: goal camera {self.goal_camera!r} not among its cameras ({', '.join(views)})")
+            if views[self.goal_camera] != self.frames:
+                raise EpisodeError(f"{self.id}: frames are not the goal camera {self.goal_camera}'s")
+            object.__setattr__(self, "views", views)
+        elif self.goal_camera is not None:
+            raise EpisodeError(f"{self.id}: goal camera {self.goal_camera!r} without views")
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The camera names of a several-camera episode, as its reader listed them; () for one."""
+        return tuple(self.views)
 
     @property
     def action_dim(self) -> int:

@@ -116,6 +116,9 @@ def sample_head(
         "translator_sha256": translator_sha256,
         "episode_meta": jsonable(dict(ep.meta)),
     }
+    if ep.views:  # several cameras; a one-camera sample's meta stays as it was
+        meta["cameras"] = [_camera_entry(ep, name, out.raw_format) for name in ep.views]
+        meta["goal_camera"] = ep.goal_camera
     return SampleHead(
         key=g.key,
         episode=ep,
@@ -133,9 +136,41 @@ def obs_extension(frame: Frame, raw_format: str) -> str:
     return "jpg" if raw_format == "jpeg" else "png"
 
 
-def obs_members(head: SampleHead) -> Iterator[tuple[str, bytes]]:
-    """(extension, bytes) of each frame, one at a time (raw frames encoded as they go)."""
-    for frame in head.episode.frames:
+def _camera_entry(ep: Episode, name: str, raw_format: str) -> dict[str, Any]:
+    """A camera of a several-camera sample: its name, topic (camera key), size and format."""
+    first = ep.views[name][0]
+    h, w = frame_size(first)
+    topics = ep.meta.get("camera_topics") or {}
+    formats = sorted({f.format for f in ep.views[name]})
+    return {
+        "name": name,
+        "topic": topics.get(name),
+        "width": w,
+        "height": h,
+        "format": formats[0] if len(formats) == 1 else first.format,
+        "stored_as": obs_extension(first, raw_format),
+    }
+
+
+def frame_size(frame: Frame) -> tuple[int, int]:
+    """(H, W) of a frame from its header alone (JPEG SOF, PNG IHDR), without decoding it."""
+    if frame.pixels is not None:
+        return int(frame.pixels.shape[0]), int(frame.pixels.shape[1])
+    data = frame.data
+    assert data is not None
+    if frame.format == "png":
+        return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+    import simplejpeg
+
+    h, w, _, _ = simplejpeg.decode_jpeg_header(data)
+    return int(h), int(w)
+
+
+def obs_members(head: SampleHead, camera: str | None = None) -> Iterator[tuple[str, bytes]]:
+    """(extension, bytes) of each frame (of ``camera``, of a several-camera episode), one at a
+    time (raw frames encoded as they go)."""
+    frames = head.episode.frames if camera is None else head.episode.views[camera]
+    for frame in frames:
         ext = obs_extension(frame, head.raw_format)
         if frame.data is not None and frame.format != "raw":
             yield ext, frame.data

@@ -8,7 +8,9 @@ are exactly those ``sketchify.shards.ShardWriter`` writes for the same samples (
 not depend on which worker, process or machine wrote which part.
 
 Within a sample, members are written in sorted name order (actions, goal, meta, the frames,
-sketch, state, timestamps); the frames stream from the episode one at a time.
+sketch, state, timestamps: ``shards.writer.ordered_members``, whose tar bytes come from
+``shards.tar``); the frames stream from the episode one at a time, camera by camera when it has
+several.
 """
 
 from __future__ import annotations
@@ -18,21 +20,23 @@ import hashlib
 import io
 import os
 import re
-import tarfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from sketchify.atomic import TMP_SUFFIX, fsync_dir, tmp_path
 from sketchify.relabel.errors import RelabelError
 from sketchify.relabel.samples import Failure, SampleHead, obs_members
 from sketchify.shards import ShardError
-from sketchify.shards.writer import encode_json, encode_npy, frame_digits
+from sketchify.shards.tar import BLOCK, archive_end, member
+from sketchify.shards.tar import member_header as member_header  # where it was first
+from sketchify.shards.writer import ordered_members
 
-BLOCK = tarfile.BLOCKSIZE  # 512
-RECORD = tarfile.RECORDSIZE  # 10240
 _PART = re.compile(r"^(shard-\d{6}\.tar)\.part(\d{4})$")
-_MODE, _MTIME = 0o644, 0
+# The tar bytes come from sketchify.shards.tar (re-exported here: the part writer's member is
+# looked up at call time, so a test can make the disk fill up under it).
+_member = member
 
 
 def part_name(shard: str, index: int) -> str:
@@ -41,35 +45,6 @@ def part_name(shard: str, index: int) -> str:
 
 def is_part(name: str) -> bool:
     return bool(_PART.match(name.removesuffix(TMP_SUFFIX))) and name.endswith(TMP_SUFFIX)
-
-
-def member_header(name: str, size: int) -> bytes:
-    """The tar header ``tarfile`` writes for a regular member (PAX format, mtime 0, mode 0644,
-    uid/gid 0, no owner names): a plain ustar block for short ASCII names, built here directly
-    because tarfile's generic path is most of the writing time; anything else goes to tarfile."""
-    raw = name.encode("ascii", "strict") if name.isascii() else b""
-    if not raw or len(raw) > 100 or size >= 8**11:
-        info = tarfile.TarInfo(name)
-        info.size, info.mtime, info.mode = size, _MTIME, _MODE
-        info.uid = info.gid = 0
-        info.uname = info.gname = ""
-        info.type = tarfile.REGTYPE
-        return info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
-    head = b"".join((
-        raw.ljust(100, b"\0"),
-        b"%07o\0" % _MODE, b"%07o\0" % 0, b"%07o\0" % 0,
-        b"%011o\0" % size, b"%011o\0" % _MTIME,
-        b"        ",  # checksum, counted as spaces
-        tarfile.REGTYPE, b"\0" * 100, tarfile.POSIX_MAGIC,
-        b"\0" * 32, b"\0" * 32, b"\0" * 8, b"\0" * 8, b"\0" * 155,  # owner, group, dev: none
-    )).ljust(BLOCK, b"\0")  # fmt: skip
-    chksum = b"%06o\0" % sum(head)
-    return head[:148] + chksum + head[155:]
-
-
-def _member(name: str, data: bytes) -> bytes:
-    pad = -len(data) % BLOCK
-    return member_header(name, len(data)) + data + b"\0" * pad
 
 
 @dataclass
@@ -94,22 +69,14 @@ class PartWriter:
     def write(self, head: SampleHead) -> None:
         assert self._file is not None, "PartWriter used outside 'with'"
         k, ep = head.key, head.episode
-        digits = frame_digits(len(ep))
-        before = [
-            (f"{k}.actions.npy", encode_npy(ep.actions.astype("float32", copy=False))),
-            (f"{k}.goal.jpg", head.goal_jpg),
-            (f"{k}.meta.json", encode_json(head.meta)),
-        ]
-        after = [(f"{k}.sketch.png", head.sketch_png)]
-        if ep.state is not None:
-            after.append((f"{k}.state.npy", encode_npy(ep.state.astype("float32", copy=False))))
-        after.append((f"{k}.timestamps.npy", encode_npy(ep.stamps_ns.astype("int64", copy=False))))
+        frames: dict[str | None, Any] = (
+            {c: obs_members(head, c) for c in ep.views} if ep.views else {None: obs_members(head)}
+        )
+        members = ordered_members(
+            k, head.meta, head.goal_jpg, head.sketch_png, ep.actions, ep.stamps_ns, ep.state, frames, len(ep)
+        )
         try:
-            for name, data in before:
-                self._file.write(_member(name, data))
-            for i, (ext, data) in enumerate(obs_members(head)):
-                self._file.write(_member(f"{k}.obs.{i:0{digits}d}.{ext}", data))
-            for name, data in after:
+            for name, data in members:
                 self._file.write(_member(name, data))
         except OSError as err:
             raise ShardError(f"{self.shard}: cannot write shard: {err}") from err
@@ -160,8 +127,7 @@ def assemble_shard(
         with open(tmp, "wb") as f:
             for src in files:
                 size += _copy(src, f, digest)
-            tail = b"\0" * (2 * BLOCK)
-            tail += b"\0" * (-(size + len(tail)) % RECORD)
+            tail = archive_end(size)
             f.write(tail)
             digest.update(tail)
             size += len(tail)

@@ -83,14 +83,27 @@ def _sample(path: Path, key: str, members: dict[str, bytes]) -> ShardSample:
         raise ShardError(f"{path}: sample {key!r} has no {err.args[0]}") from None
     except json.JSONDecodeError as err:
         raise ShardError(f"{path}: sample {key!r}: bad meta.json: {err}") from err
-    frames = []
+    frames: dict[str | None, list[tuple[int, str, bytes]]] = {}
     for ext, data in members.items():
         parts = ext.split(".")
-        if parts[0] == "obs" and len(parts) == 3 and parts[1].isdigit():
-            frames.append((int(parts[1]), parts[2], data))
-    frames.sort()
-    if [i for i, _, _ in frames] != list(range(len(frames))):
-        raise ShardError(f"{path}: sample {key!r}: frame numbers are not 0..{len(frames) - 1}")
+        # obs.NNNN.jpg (one camera) or obs.<camera>.NNNN.jpg (several)
+        if parts[0] == "obs" and len(parts) in (3, 4) and parts[-2].isdigit():
+            camera = parts[1] if len(parts) == 4 else None
+            frames.setdefault(camera, []).append((int(parts[-2]), parts[-1], data))
+    if None in frames and len(frames) > 1:
+        raise ShardError(f"{path}: sample {key!r}: frames both of one camera and of named cameras")
+    for camera, got in frames.items():
+        got.sort()
+        if [i for i, _, _ in got] != list(range(len(got))):
+            what = f"camera {camera} " if camera is not None else ""
+            raise ShardError(f"{path}: sample {key!r}: {what}frame numbers are not 0..{len(got) - 1}")
+    views = {c: tuple((ext, data) for _, ext, data in got) for c, got in frames.items() if c is not None}
+    obs = tuple((ext, data) for _, ext, data in frames.get(None, []))
+    goal_camera = None
+    if views:
+        goal_camera = meta.get("goal_camera") if isinstance(meta, dict) else None
+        if goal_camera not in views:
+            raise ShardError(f"{path}: sample {key!r}: meta goal_camera {goal_camera!r} not among its cameras ({', '.join(views)})")
     state = _npy(path, key, members, "state.npy") if "state.npy" in members else None
     return ShardSample(
         key=key,
@@ -99,6 +112,8 @@ def _sample(path: Path, key: str, members: dict[str, bytes]) -> ShardSample:
         sketch=sketch,
         actions=_npy(path, key, members, "actions.npy"),
         timestamps=_npy(path, key, members, "timestamps.npy"),
-        obs=tuple((ext, data) for _, ext, data in frames),
+        obs=obs,
         state=state,
+        views=views,
+        goal_camera=goal_camera,
     )

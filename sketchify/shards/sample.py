@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,11 @@ class ShardSample:
 
     ``obs`` holds one (extension, bytes) per camera frame, in frame order; ``goal`` is the raw
     hindsight goal as JPEG, ``sketch`` the goal as the policy sees it (output of A) as PNG.
+
+    A sample of several cameras also has ``views``: each camera's frames by camera name
+    (members ``obs.<camera>.NNNN.jpg``, frame t of every camera at ``timestamps[t]``), and
+    ``goal_camera``, the one whose frame made the goal; its frames are ``obs`` too, so a reader
+    of one camera reads such a sample unchanged. A one-camera sample has no views.
     """
 
     key: str
@@ -39,9 +45,13 @@ class ShardSample:
     timestamps: np.ndarray  # int64 (T,)
     obs: tuple[tuple[str, bytes], ...]
     state: np.ndarray | None = None  # float32 (T, S)
+    views: Mapping[str, tuple[tuple[str, bytes], ...]] = field(default_factory=dict)
+    goal_camera: str | None = None
 
     def __post_init__(self) -> None:
         check_key(self.key)
+        if self.views:
+            self._check_views()
         t = len(self.obs)
         actions = np.asarray(self.actions)
         if actions.dtype != np.float32 or actions.ndim != 2 or actions.shape[0] != t:
@@ -64,8 +74,34 @@ class ShardSample:
                 raise ShardError(f"{self.key}: frame data must be bytes")
         object.__setattr__(self, "obs", tuple((e, bytes(d)) for e, d in self.obs))
 
+    def _check_views(self) -> None:
+        views = {str(c): tuple((e, bytes(d)) for e, d in frames) for c, frames in self.views.items()}
+        for camera, frames in views.items():
+            if not _KEY.match(camera):
+                raise ShardError(f"{self.key}: camera name {camera!r} is not safe (letters, digits, '_' and '-' only)")
+            if len(frames) != len(views[next(iter(views))]):
+                raise ShardError(f"{self.key}: cameras with different frame counts ({', '.join(f'{c} {len(f)}' for c, f in views.items())})")
+        if self.goal_camera not in views:
+            raise ShardError(f"{self.key}: goal camera {self.goal_camera!r} not among its cameras ({', '.join(views)})")
+        if not self.obs:
+            object.__setattr__(self, "obs", views[self.goal_camera])
+        elif tuple(self.obs) != views[self.goal_camera]:
+            raise ShardError(f"{self.key}: obs are not the goal camera {self.goal_camera}'s frames")
+        object.__setattr__(self, "views", views)
+
     def __len__(self) -> int:
         return len(self.obs)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The camera names of a several-camera sample, in member order; () for one camera."""
+        return tuple(self.views)
+
+    def camera_frame_rgb(self, camera: str, index: int) -> np.ndarray:
+        """Frame ``index`` of ``camera`` decoded to uint8 (H, W, 3) RGB."""
+        if camera not in self.views:
+            raise ShardError(f"{self.key}: no camera {camera!r} (cameras: {', '.join(self.views) or 'one, unnamed'})")
+        return _decode(self.views[camera][index][1])
 
     def frame_rgb(self, index: int) -> np.ndarray:
         """Frame ``index`` decoded to uint8 (H, W, 3) RGB."""

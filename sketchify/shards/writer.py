@@ -1,7 +1,7 @@
 """Deterministic WebDataset tar shards.
 
 The same samples give the same bytes: members of a sample are written in sorted name order, every
-tar header has fixed mtime/uid/gid/mode/owner names, JSON is dumped with sorted keys and ``.npy``
+tar header has fixed mtime/uid/gid/mode/owner names (``shards.tar``), JSON is dumped with sorted keys and ``.npy``
 files come from ``np.lib.format.write_array``. Samples follow in the order they are written. A
 shard is written under ``<name>.tmp``, fsynced and renamed, so a reader never sees half a shard.
 """
@@ -13,7 +13,7 @@ import hashlib
 import io
 import json
 import os
-import tarfile
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,11 +21,9 @@ from typing import Any
 import numpy as np
 
 from sketchify.atomic import fsync_dir, tmp_path
+from sketchify.shards import tar
 from sketchify.shards.errors import ShardError
 from sketchify.shards.sample import ShardSample
-
-_MODE = 0o644
-_MTIME = 0
 
 
 def encode_npy(array: np.ndarray) -> bytes:
@@ -47,21 +45,50 @@ def frame_digits(n_frames: int) -> int:
     return max(4, len(str(max(n_frames - 1, 0))))
 
 
+def camera_order(cameras: Iterable[str]) -> list[str]:
+    """Cameras in the order their members sort (``obs.<camera>.NNNN``: "top." before "top_l")."""
+    return sorted(cameras, key=lambda c: c + ".")
+
+
+def ordered_members(
+    key: str,
+    meta: dict[str, Any],
+    goal: bytes,
+    sketch: bytes,
+    actions: np.ndarray,
+    timestamps: np.ndarray,
+    state: np.ndarray | None,
+    frames: Mapping[str | None, Iterable[tuple[str, bytes]]],
+    n_frames: int,
+) -> Iterator[tuple[str, bytes]]:
+    """(member name, bytes) of one sample in sorted name order: actions, goal, meta, the frames,
+    sketch, state, timestamps. ``frames``: ``{None: frames}`` for one camera (``obs.NNNN.jpg``),
+    else ``{camera: frames}`` (``obs.<camera>.NNNN.jpg``); each is pulled only as its members
+    are written, so a writer streams frames without holding them."""
+    digits = frame_digits(n_frames)
+    yield f"{key}.actions.npy", encode_npy(np.asarray(actions).astype("float32", copy=False))
+    yield f"{key}.goal.jpg", goal
+    yield f"{key}.meta.json", encode_json(meta)
+    if None in frames:
+        for i, (ext, data) in enumerate(frames[None]):
+            yield f"{key}.obs.{i:0{digits}d}.{ext}", data
+    else:
+        for camera in camera_order(c for c in frames if c is not None):
+            for i, (ext, data) in enumerate(frames[camera]):
+                yield f"{key}.obs.{camera}.{i:0{digits}d}.{ext}", data
+    yield f"{key}.sketch.png", sketch
+    if state is not None:
+        yield f"{key}.state.npy", encode_npy(np.asarray(state).astype("float32", copy=False))
+    yield f"{key}.timestamps.npy", encode_npy(np.asarray(timestamps).astype("int64", copy=False))
+
+
 def sample_members(sample: ShardSample) -> list[tuple[str, bytes]]:
     """(member name, bytes) of ``sample``, sorted by name."""
-    k = sample.key
-    members = [
-        (f"{k}.meta.json", encode_json(sample.meta)),
-        (f"{k}.goal.jpg", sample.goal),
-        (f"{k}.sketch.png", sample.sketch),
-        (f"{k}.actions.npy", encode_npy(sample.actions)),
-        (f"{k}.timestamps.npy", encode_npy(sample.timestamps)),
-    ]
-    if sample.state is not None:
-        members.append((f"{k}.state.npy", encode_npy(sample.state)))
-    digits = frame_digits(len(sample.obs))
-    members += [(f"{k}.obs.{i:0{digits}d}.{ext}", data) for i, (ext, data) in enumerate(sample.obs)]
-    return sorted(members)
+    frames: dict[str | None, Any] = dict(sample.views) if sample.views else {None: sample.obs}
+    return list(ordered_members(
+        sample.key, sample.meta, sample.goal, sample.sketch, sample.actions, sample.timestamps,
+        sample.state, frames, len(sample),
+    ))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -86,7 +113,7 @@ class ShardInfo:
         }
 
 
-class _HashingFile(io.RawIOBase):
+class _HashingFile:
     """A write-only file that hashes and counts what goes through it."""
 
     def __init__(self, f: io.BufferedWriter) -> None:
@@ -94,28 +121,10 @@ class _HashingFile(io.RawIOBase):
         self.digest = hashlib.sha256()
         self.size = 0
 
-    def writable(self) -> bool:
-        return True
-
-    def tell(self) -> int:
-        return self.size
-
-    def write(self, data: bytes) -> int:  # type: ignore[override]
-        n = self._f.write(data)
+    def write(self, data: bytes) -> None:
+        self._f.write(data)
         self.digest.update(data)
         self.size += len(data)
-        return n
-
-
-def _tarinfo(name: str, size: int) -> tarfile.TarInfo:
-    info = tarfile.TarInfo(name)
-    info.size = size
-    info.mtime = _MTIME
-    info.mode = _MODE
-    info.uid = info.gid = 0
-    info.uname = info.gname = ""
-    info.type = tarfile.REGTYPE
-    return info
 
 
 class ShardWriter:
@@ -136,13 +145,11 @@ class ShardWriter:
         self._steps = 0
         self._file: io.BufferedWriter | None = None
         self._hash: _HashingFile | None = None
-        self._tar: tarfile.TarFile | None = None
 
     def __enter__(self) -> ShardWriter:
         try:
             self._file = open(self.tmp, "wb")
             self._hash = _HashingFile(self._file)
-            self._tar = tarfile.open(fileobj=self._hash, mode="w", format=tarfile.PAX_FORMAT)  # type: ignore[arg-type]
         except OSError as err:
             self._discard()
             raise ShardError(f"{self.path}: cannot write shard: {err}") from err
@@ -151,10 +158,10 @@ class ShardWriter:
     def write(self, sample: ShardSample) -> None:
         if sample.key in self._keys:
             raise ShardError(f"{self.path}: duplicate sample key {sample.key!r}")
-        assert self._tar is not None, "ShardWriter used outside 'with'"
+        assert self._hash is not None, "ShardWriter used outside 'with'"
         try:
             for name, data in sample_members(sample):
-                self._tar.addfile(_tarinfo(name, len(data)), io.BytesIO(data))
+                self._hash.write(tar.member(name, data))
         except OSError as err:
             raise ShardError(f"{self.path}: cannot write shard: {err}") from err
         self._keys.append(sample.key)
@@ -171,8 +178,8 @@ class ShardWriter:
             raise ShardError(f"{self.path}: cannot write shard: {err}") from err
 
     def _finish(self) -> None:
-        assert self._tar is not None and self._file is not None and self._hash is not None
-        self._tar.close()
+        assert self._file is not None and self._hash is not None
+        self._hash.write(tar.archive_end(self._hash.size))
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
@@ -188,10 +195,9 @@ class ShardWriter:
         )
 
     def _discard(self) -> None:
-        for close in (getattr(self._tar, "close", None), getattr(self._file, "close", None)):
-            if close is not None:
-                with contextlib.suppress(Exception):
-                    close()
+        if self._file is not None:
+            with contextlib.suppress(Exception):
+                self._file.close()
         with contextlib.suppress(OSError):
             self.tmp.unlink()
 
