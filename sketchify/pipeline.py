@@ -222,8 +222,10 @@ class Pipeline:
 
     @property
     def cameras(self) -> tuple[str, ...]:
-        """The topics (camera keys) of a several-camera pipeline, as listed; () for one camera."""
-        return self.source.image_topics or ()
+        """The topics (camera keys) of a several-camera pipeline, as listed; () for one camera
+        (``image_topics`` of one topic is ``image_topic``: its shards are one camera's)."""
+        topics = self.source.image_topics or ()
+        return topics if len(topics) > 1 else ()
 
     @property
     def goal_topic(self) -> str | None:

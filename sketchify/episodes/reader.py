@@ -42,7 +42,7 @@ from sketchify.episodes.messages import (
 from sketchify.episodes.model import Episode, Frame, safe_id
 from sketchify.episodes.sources import TopicInfo, one_line, open_source
 from sketchify.errors import SketchifyError
-from sketchify.pipeline import Pipeline
+from sketchify.pipeline import Pipeline, camera_name
 
 log = logging.getLogger("sketchify.episodes")
 
@@ -68,6 +68,7 @@ class Selection:
     state: str | None = None
     language: str | None = None
     marker: str | None = None
+    cameras: list[str] = field(default_factory=list)  # several cameras: every one, image among them
 
 
 def _find(name: str, topics: dict[str, TopicInfo]) -> str | None:
@@ -87,8 +88,10 @@ def _names(items: Iterable[str], limit: int = 8) -> str:
 def select_topics(path: Path, topics: dict[str, TopicInfo], pipeline: Pipeline) -> Selection:
     sel = Selection()
     images = [t for t, info in topics.items() if info.type in IMAGE_TYPES]
-    want = pipeline.source.image_topic
-    if want is not None:
+    want = pipeline.goal_topic
+    if pipeline.cameras:
+        _select_cameras(path, topics, pipeline, sel, images)
+    elif want is not None:
         sel.image = _find(want, topics)
         if sel.image is None:
             sel.image_error = TopicSelectionError(path, f"image topic {want} not in recording (image topics: {_names(images)})")
@@ -116,6 +119,19 @@ def select_topics(path: Path, topics: dict[str, TopicInfo], pipeline: Pipeline) 
         if sel.marker is None:
             log.warning("%s: marker topic %s not in recording: one episode", path, marker)
     return sel
+
+
+def _select_cameras(path: Path, topics: dict[str, TopicInfo], pipeline: Pipeline, sel: Selection, images: list[str]) -> None:
+    """``source.image_topics``: every listed topic must be an image topic of the recording."""
+    for want in pipeline.cameras:
+        found = _find(want, topics)
+        if found is None or topics[found].type not in IMAGE_TYPES:
+            why = "not in recording" if found is None else f"is {topics[found].type}, not an image type"
+            sel.image_error = TopicSelectionError(path, f"image topic {want} of source.image_topics {why} (image topics: {_names(images)})")
+            sel.cameras = []
+            return
+        sel.cameras.append(found)
+    sel.image = sel.cameras[list(pipeline.cameras).index(pipeline.goal_topic)]
 
 
 def _select_actions(path: Path, topics: dict[str, TopicInfo], pipeline: Pipeline, sel: Selection, images: list[str]) -> None:
@@ -332,6 +348,7 @@ class Streams:
     language: Stream | None = None
     marker: Stream | None = None
     other_images: dict[str, Stream] = field(default_factory=dict)
+    views: dict[str, Stream] = field(default_factory=dict)  # several cameras: the others than image
 
 
 def collect(
@@ -346,9 +363,13 @@ def collect(
     if sel.image is not None:
         out.image = Stream(sel.image)
         handlers[sel.image] = _image_handler(path, out.image, topics[sel.image].type, max_px, False, spill)
+    for t in sel.cameras:
+        if t != sel.image:
+            out.views[t] = s = Stream(t)
+            handlers[t] = _image_handler(path, s, topics[t].type, max_px, False, spill)
     if all_images:
         for t, info in topics.items():
-            if info.type in IMAGE_TYPES and t != sel.image:
+            if info.type in IMAGE_TYPES and t != sel.image and t not in out.views:
                 out.other_images[t] = s = Stream(t)
                 handlers[t] = _image_handler(path, s, info.type, max_px, True)
     if sel.image is None or sel.action is None:
@@ -390,6 +411,7 @@ class EpisodePlan:
     state_names: tuple[str, ...]
     instruction: str | None
     meta: dict[str, Any]
+    view_index: dict[str, np.ndarray] = field(default_factory=dict)  # other camera -> (T,) into its stream
 
 
 def _sorted_times(path: Path, stream: Stream, mode: str, strict: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -427,6 +449,7 @@ class _Aligned:
     state_names: tuple[str, ...]
     lang_ns: np.ndarray | None
     lang_text: list[str]
+    views: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # topic -> (times, index)
 
 
 def _prepare(path: Path, sel: Selection, streams: Streams, pipeline: Pipeline) -> _Aligned:
@@ -451,11 +474,17 @@ def _prepare(path: Path, sel: Selection, streams: Streams, pipeline: Pipeline) -
         state_values = np.stack(streams.state.items)[st_ix]
         state_names = _state_names(streams.state, state_values.shape[1])
     lang_ns, lang_text = _language(path, streams.language, src.time, src.strict)
+    views = {}
+    for topic, stream in streams.views.items():
+        views[topic] = _sorted_times(path, stream, src.time, src.strict)
+        if views[topic][0].size == 0:
+            raise RecordingError(path, f"{topic}: no image messages")
     return _Aligned(
         frame_ns, frame_ix, act_ns, act_values,
         action_names=_action_names(path, action, dim, cfg.names),
         angle_dims=np.array([is_angle(n) for n in source_names] or [False] * dim, bool),
         state_ns=state_ns, state_values=state_values, state_names=state_names, lang_ns=lang_ns, lang_text=lang_text,
+        views=views,
     )  # fmt: skip
 
 
@@ -497,6 +526,15 @@ def _plan_segment(
     if data.state_ns is not None:
         s_idx, s_ok = al.align(t, data.state_ns, cfg.align, skew)
         keep &= s_ok
+    # Other cameras: each one's frame nearest the goal camera's, within max_skew_ms, or the
+    # frame is dropped as one without an action is.
+    v_ok = np.ones_like(a_ok)
+    v_idx = {}
+    for topic, (ns, ix) in data.views.items():
+        idx, ok = al.align(t, ns, "nearest", skew)
+        v_idx[topic] = ix[idx]
+        v_ok &= ok
+    keep &= v_ok
     kept = int(keep.sum())
     dropped = int(seg.size - kept)
     if kept < min_frames:
@@ -524,6 +562,8 @@ def _plan_segment(
         "dropped_no_action": int(seg.size - a_ok.sum()),
         "dropped_no_state": int(seg.size - s_ok.sum()),
     }
+    if data.views:
+        meta["dropped_no_camera"] = int(seg.size - v_ok.sum())
     return EpisodePlan(
         id=ep_id,
         frame_index=data.frame_ix[seg][keep].astype(np.int64),
@@ -534,6 +574,7 @@ def _plan_segment(
         state_names=state_names,
         instruction=instruction,
         meta=meta,
+        view_index={topic: idx[keep].astype(np.int64) for topic, idx in v_idx.items()},
     )
 
 
@@ -541,7 +582,8 @@ def _meta(path: Path, fmt: str, streams: Streams, pipeline: Pipeline, plan: Epis
     image = streams.image
     assert image is not None and streams.action is not None
     first = image.items[int(plan.frame_index[0])]
-    return {
+    cameras = {"image_topics": list(sel.cameras)} if sel.cameras else {}
+    return cameras | {
         "recording": str(path),
         "format": fmt,
         "image_topic": image.topic,
@@ -586,10 +628,41 @@ def _language(path: Path, stream: Stream | None, mode: str, strict: bool) -> tup
 
 
 def build_episode(
-    path: Path, plan: EpisodePlan, image: Stream, max_pixels: int, spill: ImageSpill | None = None
+    path: Path, plan: EpisodePlan, image: Stream, max_pixels: int, spill: ImageSpill | None = None,
+    views: dict[str, Stream] | None = None,
 ) -> Episode:
+    frames = _frames(path, plan.frame_index, image, max_pixels, spill)
+    named: dict[str, tuple[Any, ...]] = {}
+    meta = plan.meta
+    if views:  # several cameras, by camera name; the goal camera's frames are ``frames``
+        topics = {image.topic: image, **views}
+        order = plan.meta["image_topics"]
+        names = {camera_name(t): t for t in order}
+        for name, topic in names.items():
+            if topic == image.topic:
+                named[name] = tuple(frames)
+            else:
+                named[name] = tuple(_frames(path, plan.view_index[topic], topics[topic], max_pixels, spill))
+        meta = {**plan.meta, "camera_topics": names}
+    return Episode(
+        id=plan.id,
+        source=(str(path),),
+        stamps_ns=plan.stamps_ns,
+        frames=named[camera_name(image.topic)] if named else tuple(frames),
+        actions=plan.actions,
+        action_names=plan.action_names,
+        state=plan.state,
+        state_names=plan.state_names,
+        instruction=plan.instruction,
+        meta=meta,
+        views=named,
+        goal_camera=camera_name(image.topic) if named else None,
+    )
+
+
+def _frames(path: Path, index: np.ndarray, image: Stream, max_pixels: int, spill: ImageSpill | None) -> list[Any]:
     frames: list[Any] = []
-    for i in plan.frame_index:
+    for i in index:
         img = image.items[int(i)]
         if isinstance(img, _Spilled):
             assert spill is not None
@@ -604,18 +677,7 @@ def build_episode(
         except ImageDecodeError as err:
             raise RecordingError(path, f"{image.topic}: image {int(i)}: {err}") from None
         frames.append(Frame(format="raw", pixels=pixels))
-    return Episode(
-        id=plan.id,
-        source=(str(path),),
-        stamps_ns=plan.stamps_ns,
-        frames=tuple(frames),
-        actions=plan.actions,
-        action_names=plan.action_names,
-        state=plan.state,
-        state_names=plan.state_names,
-        instruction=plan.instruction,
-        meta=plan.meta,
-    )
+    return frames
 
 
 def _read(path: Path, pipeline: Pipeline, spill: bool = False) -> tuple[list[Episode], list[RecordingError]]:
@@ -633,7 +695,7 @@ def _read(path: Path, pipeline: Pipeline, spill: bool = False) -> tuple[list[Epi
     plans, failures = plan_episodes(path, fmt, sel, streams, pipeline)
     assert streams.image is not None
     max_px = pipeline.source.max_pixels
-    episodes = [build_episode(path, p, streams.image, max_px, parked) for p in plans]
+    episodes = [build_episode(path, p, streams.image, max_px, parked, streams.views) for p in plans]
     return episodes, failures
 
 

@@ -100,7 +100,10 @@ class _Episode:
     """One shard sample, decoded: what every file of the dataset needs from it."""
 
     key: str
-    frames: list[np.ndarray]  # uint8 (H, W, 3) RGB
+    frames: list[np.ndarray]  # uint8 (H, W, 3) RGB, of the camera that made the goal
+    cameras: dict[str, list[np.ndarray]]  # video key -> its frames (the one camera: frames)
+    goal_key: str  # the video key of the camera that made the goal
+    sizes: dict[str, tuple[int, int]]  # video key -> (H, W) of its frames before padding
     goal_image: np.ndarray
     goal_sketch: np.ndarray
     actions: np.ndarray  # float32 (T, A)
@@ -129,13 +132,18 @@ def canvas_size(shards: str) -> tuple[tuple[int, int], int]:
     h = w = n = 0
     for sample in open_shards(shards):
         n += 1
-        image = sample.meta.get("image") or {}
-        if image.get("height") and image.get("width"):
-            h, w = max(h, int(image["height"])), max(w, int(image["width"]))
-        else:
-            fh, fw = _rgb(sample.obs[0][1], f"{shards}: sample {sample.key}").shape[:2]
-            h, w = max(h, fh), max(w, fw)
+        for image in sample.meta.get("cameras") or [sample.meta.get("image") or {}]:
+            if image.get("height") and image.get("width"):
+                h, w = max(h, int(image["height"])), max(w, int(image["width"]))
+            else:
+                fh, fw = _rgb(sample.obs[0][1], f"{shards}: sample {sample.key}").shape[:2]
+                h, w = max(h, fh), max(w, fw)
     return (h + h % 2, w + w % 2), n
+
+
+def camera_key(camera: str) -> str:
+    """The video key of a camera of a several-camera sample: ``observation.images.<camera>``."""
+    return f"observation.images.{camera}"
 
 
 def pad(rgb: np.ndarray, canvas: tuple[int, int]) -> np.ndarray:
@@ -150,19 +158,31 @@ def pad(rgb: np.ndarray, canvas: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def _episodes(shards: str, canvas: tuple[int, int]) -> Iterator[_Episode]:
+def _camera_pictures(where: str, obs: tuple[tuple[str, bytes], ...]) -> list[np.ndarray]:
+    frames = [_rgb(data, where) for _, data in obs]
+    if any(f.shape[:2] != frames[0].shape[:2] for f in frames):
+        raise ExportError(f"{where}: frames of more than one size")
+    return frames
+
+
+def _episodes(shards: str, canvas: tuple[int, int], camera_key_: str) -> Iterator[_Episode]:
     from sketchify.shards import open_shards
 
     for sample in open_shards(shards):
         where = f"{shards}: sample {sample.key}"
-        frames = [_rgb(data, where) for _, data in sample.obs]
-        size = frames[0].shape[:2]
-        if any(f.shape[:2] != size for f in frames):
-            raise ExportError(f"{where}: frames of more than one size")
+        views = {camera_key(c): v for c, v in sample.views.items()} if sample.views else {camera_key_: sample.obs}
+        cameras = {k: _camera_pictures(f"{where} {k}", v) for k, v in views.items()}
+        goal_key = camera_key(sample.goal_camera) if sample.views and sample.goal_camera else camera_key_
+        size = cameras[goal_key][0].shape[:2]
+        sizes = {k: (int(v[0].shape[0]), int(v[0].shape[1])) for k, v in cameras.items()}
+        padded = {k: [pad(f, canvas) for f in v] for k, v in cameras.items()}
         sketch = _rgb(sample.sketch, where + " sketch")
         yield _Episode(
             key=sample.key,
-            frames=[pad(f, canvas) for f in frames],
+            frames=padded[goal_key],
+            cameras=padded,
+            goal_key=goal_key,
+            sizes=sizes,
             goal_image=pad(_rgb(sample.goal, where + " goal"), canvas),
             goal_sketch=pad(sketch, canvas),
             actions=np.asarray(sample.actions, np.float32),
@@ -194,7 +214,12 @@ class _Writer:
         self.action_names = list(first.meta.get("action_names") or [f"a{i}" for i in range(self.action_dim)])
         self.state_names = list(first.meta.get("state_names") or [f"s{i}" for i in range(self.state_dim)])
         self.goal_keys = GOAL_KEYS[config.goal]
-        self.shapes = {config.camera_key: first.frames[0].shape}
+        self.camera_keys = list(first.cameras)
+        clash = [k for k in self.camera_keys if k in (GOAL_IMAGE, GOAL_SKETCH)]
+        if clash:
+            raise ExportError(f"{config.shards}: a camera's video key {clash[0]} is a goal key")
+        self.goal_camera_key = first.goal_key
+        self.shapes = {k: v[0].shape for k, v in first.cameras.items()}
         self.shapes.update({key: _goal_picture(first, key).shape for key in self.goal_keys})
         self.videos: dict[str, VideoFile] = {}
         self.video_files = dict.fromkeys(self.shapes, 0)
@@ -217,7 +242,8 @@ class _Writer:
         for key, frames in self._pictures(ep).items():
             row.update(self._add_video(key, frames))
         ep_stats = {k: st.vector_stats(v.reshape(n, -1)) for k, v in cols.items()}
-        ep_stats[self.config.camera_key] = st.image_stats(ep.frames)
+        for key, frames in ep.cameras.items():
+            ep_stats[key] = st.image_stats(frames)
         for key in self.goal_keys:
             ep_stats[key] = st.image_stats([_goal_picture(ep, key)], repeated=n)
         for feature, values in sorted(ep_stats.items()):
@@ -228,6 +254,9 @@ class _Writer:
         row["sketchify/goal_kind"] = str(goal.get("kind") or "")
         row["sketchify/goal_index"] = int(goal.get("index", n - 1))
         row["sketchify/height"], row["sketchify/width"] = ep.size
+        if len(ep.cameras) > 1:  # each camera's own size, which our reader crops back to
+            for key, (h, w) in ep.sizes.items():
+                row[f"sketchify/{key}/height"], row[f"sketchify/{key}/width"] = h, w
         self.episode_rows.append(row)
         self.episode_stats.append(ep_stats)
         self.frames += n
@@ -238,7 +267,9 @@ class _Writer:
             raise ExportError(f"{where}: {ep.actions.shape[1]} action dims, the first sample has {self.action_dim}")
         if (ep.state is not None) != self.has_state or (ep.state is not None and ep.state.shape[1] != self.state_dim):
             raise ExportError(f"{where}: state differs from the first sample's (a LeRobot feature has one shape)")
-        for key, pics in ((self.config.camera_key, ep.frames), *((k, [_goal_picture(ep, k)]) for k in self.goal_keys)):
+        if list(ep.cameras) != self.camera_keys:
+            raise ExportError(f"{where}: cameras {', '.join(ep.cameras)}, the first sample's are {', '.join(self.camera_keys)}")
+        for key, pics in (*ep.cameras.items(), *((k, [_goal_picture(ep, k)]) for k in self.goal_keys)):
             bad = next((p.shape for p in pics if p.shape != self.shapes[key]), None)
             if bad is not None:
                 raise ExportError(f"{where}: {key} image of {bad}, the first sample's is {self.shapes[key]}")
@@ -260,7 +291,7 @@ class _Writer:
 
     def _pictures(self, ep: _Episode) -> dict[str, list[np.ndarray]]:
         n = len(ep.frames)
-        return {self.config.camera_key: ep.frames, **{k: [_goal_picture(ep, k)] * n for k in self.goal_keys}}
+        return {**ep.cameras, **{k: [_goal_picture(ep, k)] * n for k in self.goal_keys}}
 
     def _add_data(self, cols: dict[str, np.ndarray]) -> dict[str, int]:
         size = sum(v.nbytes for v in cols.values())
@@ -369,6 +400,15 @@ class _Writer:
             feats[name] = {"dtype": "int64", "shape": [1], "names": None}
         return feats
 
+    def _export_echo(self) -> dict[str, Any]:
+        """The export config as info.json echoes it; with several cameras, ``camera_key`` is the
+        goal camera's video key (what our reader picks by default) and ``camera_keys`` all."""
+        echo = {k: v for k, v in asdict(self.config).items() if k not in ("dest", "progress", "overwrite")}
+        if len(self.camera_keys) > 1:
+            echo["camera_key"] = self.goal_camera_key
+            echo["camera_keys"] = self.camera_keys
+        return echo
+
     def _info(self, features: dict[str, Any]) -> dict[str, Any]:
         cfg = self.config
         n = len(self.episode_rows)
@@ -388,7 +428,7 @@ class _Writer:
             "features": features,
             "sketchify": {
                 "tool": f"sketchify {__version__}",
-                "export": {k: v for k, v in asdict(cfg).items() if k not in ("dest", "progress", "overwrite")},
+                "export": self._export_echo(),
                 "goal_keys": {k.removeprefix("observation.images."): k for k in self.goal_keys},
             },
         }
@@ -446,7 +486,7 @@ def _prepare_dest(config: ExportConfig) -> tuple[Path, Path]:
 def export_lerobot(config: ExportConfig) -> ExportSummary:
     """Write ``config.shards`` as a LeRobot v3.0 dataset at ``config.dest``."""
     canvas, total = canvas_size(config.shards)
-    episodes = _episodes(config.shards, canvas)
+    episodes = _episodes(config.shards, canvas, config.camera_key)
     first = next(episodes, None)
     if first is None:
         raise ExportError(f"{config.shards}: no samples to export")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from sketchify import __version__
+from sketchify.pipeline import camera_name
 from sketchify.relabel.config import RelabelConfig, worker_count
 from sketchify.relabel.engines import Engine, make_engine
 from sketchify.relabel.errors import RelabelError
@@ -237,7 +238,7 @@ def _new_manifest(
         "sha256": info.sha256,
         "config": info.config,
     }
-    return {
+    manifest = {
         "version": MANIFEST_VERSION,
         "tool": f"sketchify {__version__}",
         "config": {
@@ -256,6 +257,11 @@ def _new_manifest(
         "complete": False,
         "shards": [],
     }
+    pipeline = config.pipeline
+    if pipeline.cameras:  # several cameras; a one-camera manifest stays as it was
+        manifest["cameras"] = [{"name": camera_name(t), "topic": t} for t in pipeline.cameras]
+        manifest["goal_camera"] = camera_name(pipeline.goal_topic or "")
+    return manifest
 
 
 def _progress(config: RelabelConfig, shards: list[ShardPlan], kept: Mapping[str, Any]) -> Any:

@@ -18,16 +18,24 @@ class Choice:
     action: str | None
     action_error: LeRobotTopicError | None
     state: str | None
+    cameras: tuple[str, ...] = ()  # several cameras (``source.image_topics``); ``camera`` makes the goal
 
 
 def choose(ds: LeRobotDataset, pipeline: Pipeline) -> Choice:
-    """The camera key (``source.image_topic``) and action feature (``actions.field``)."""
-    cam, cam_err = _choose_camera(ds, pipeline.source.image_topic)
+    """The camera key(s) (``source.image_topic`` / ``image_topics``) and action feature
+    (``actions.field``)."""
+    cameras = pipeline.cameras
+    cam, cam_err = _choose_camera(ds, pipeline.goal_topic)
+    missing = [k for k in cameras if k not in ds.cameras]
+    if missing:
+        cam, cam_err = None, LeRobotTopicError(
+            ds.root, f"camera key {missing[0]} of source.image_topics not in dataset (camera keys: {_list(ds.cameras)})"
+        )
     act, act_err = _choose_action(ds, pipeline.actions.field or pipeline.actions.topic)
     state = pipeline.actions.state_topic or (STATE_FEATURE if STATE_FEATURE in ds.features else None)
     if state is not None and state not in ds.features:
         raise RecordingError(ds.root, f"actions.state_topic {state} is not a feature ({_list(ds.features)})")
-    return Choice(cam, cam_err, act, act_err, state)
+    return Choice(cam, cam_err, act, act_err, state, cameras)
 
 
 def _list(items: Any) -> str:

@@ -25,13 +25,16 @@ from sketchify.episodes.lerobot.readahead import read_ahead
 from sketchify.episodes.lerobot.rows import Tables, episode_rows
 from sketchify.episodes.lerobot.video import VideoFrames, match_frames, spare_rows
 from sketchify.episodes.model import Episode, Frame, safe_id
-from sketchify.pipeline import Pipeline
+from sketchify.pipeline import Pipeline, camera_name
 
 log = logging.getLogger("sketchify.episodes")
 
 
 def _jpeg_bytes(item: Episode | EpisodeFailure) -> int:
-    return sum(len(f.data) for f in item.frames) if isinstance(item, Episode) else 0
+    if not isinstance(item, Episode):
+        return 0
+    views = item.views.values() if item.views else [item.frames]
+    return sum(len(f.data or b"") for frames in views for f in frames)
 
 
 class DatasetReader:
@@ -52,18 +55,20 @@ class DatasetReader:
         cols = ["timestamp", "episode_index", "frame_index", "task_index", STAMP_COLUMN, self.choice.action]
         if self.choice.state:
             cols.append(self.choice.state)
-        if self.ds.features[self.choice.camera or ""].get("dtype") == "image":
-            cols.append(self.choice.camera)
+        self.cameras = self.choice.cameras or (self.choice.camera or "",)
+        cols += [k for k in self.cameras if self.ds.features[k].get("dtype") == "image"]
         self.tables = Tables([c for c in cols if c])
-        self._video: VideoFrames | None = None
+        self._videos: dict[str, VideoFrames] = {}  # per camera key: the file being read
         self._jpeg = JpegEncoder(pipeline.output.jpeg_quality)
         self._reads: weakref.WeakSet[Iterator[Any]] = weakref.WeakSet()
         self.base_id = safe_id(root.resolve().name)
 
-    def close_video(self) -> None:
-        if self._video is not None:
-            self._video.close()
-            self._video = None
+    def close_video(self, camera: str | None = None) -> None:
+        """Close ``camera``'s open video file (None: every camera's)."""
+        for key in [camera] if camera is not None else list(self._videos):
+            video = self._videos.pop(key, None)
+            if video is not None:
+                video.close()
 
     def close(self) -> None:
         for episodes in list(self._reads):  # their helpers use the video and the encoder
@@ -107,17 +112,18 @@ class DatasetReader:
         ds, choice = self.ds, self.choice
         rows = episode_rows(ds, ep, choice, self.tables)
         assert choice.camera is not None and choice.action is not None
-        if ds.features[choice.camera].get("dtype") == "image":
-            frames = self._image_frames(ep, choice.camera)
-        else:
-            frames = self._video_frames(ep, choice.camera, rows.timestamps)
-        dropped = len(rows.timestamps) - len(frames)
+        per_camera = {key: self._camera_frames(ep, key, rows.timestamps) for key in self.cameras}
+        frames = per_camera[choice.camera]
+        # A camera whose video is a frame or two short cuts every camera's frames there.
+        n = min(len(f) for f in per_camera.values())
+        dropped = len(rows.timestamps) - n
         if dropped:  # a video a frame or two short: its last rows go, as rows without an action do
             log.warning(
                 "%s: episode %d: its last %d of %d rows have no video frame (video shorter than the episode): dropped",
                 self.ds.root, ep.index, dropped, len(rows.timestamps),
             )  # fmt: skip
-            rows = rows.head(len(frames))
+            rows = rows.head(n)
+            frames = frames[:n]
         instruction = self.pipeline.language.text
         if instruction is None:
             instruction = ep.tasks[0] if ep.tasks else ds.tasks.get(rows.task_index) if rows.task_index is not None else None
@@ -134,6 +140,13 @@ class DatasetReader:
             "dropped_frames": dropped,
             "dropped_no_frame": dropped,
         }
+        views: dict[str, tuple[Frame, ...]] = {}
+        if choice.cameras:  # several cameras, each by its camera name
+            names = {camera_name(key): key for key in choice.cameras}
+            views = {name: tuple(per_camera[key][:n]) for name, key in names.items()}
+            views[camera_name(choice.camera)] = frames = views[camera_name(choice.camera)]
+            meta["image_topics"] = list(choice.cameras)
+            meta["camera_topics"] = names
         dim = rows.actions.shape[1]
         return Episode(
             id=self.episode_id(ep),
@@ -146,7 +159,14 @@ class DatasetReader:
             state_names=() if rows.state is None else feature_names(ds, choice.state or "", rows.state.shape[1], "s"),
             instruction=instruction,
             meta=meta,
+            views=views,
+            goal_camera=camera_name(choice.camera) if views else None,
         )
+
+    def _camera_frames(self, ep: EpisodeEntry, camera: str, ts: np.ndarray) -> list[Frame]:
+        if self.ds.features[camera].get("dtype") == "image":
+            return self._image_frames(ep, camera)
+        return self._video_frames(ep, camera, ts)
 
     def _video_frames(self, ep: EpisodeEntry, camera: str, ts: np.ndarray) -> list[Frame]:
         span = ep.videos.get(camera)
@@ -155,10 +175,10 @@ class DatasetReader:
             raise EpisodeFailure(self.ds.root / "meta" / "episodes", f"episode {ep.index}: no {cols}")
         if not span.path.is_file():
             raise EpisodeFailure(span.path, f"episode {ep.index}: video missing (expected from the video_path template)")
-        if self._video is None or self._video.path != span.path:
-            self.close_video()
-            self._video = VideoFrames(span.path)
-        video = self._video
+        video = self._videos.get(camera)
+        if video is None or video.path != span.path:
+            self.close_video(camera)
+            video = self._videos[camera] = VideoFrames(span.path)
         frame_s, half = 1.0 / self.ds.fps, 0.5 / self.ds.fps
         # A row's frame is the one nearest from_timestamp + timestamp, within half a frame (as
         # LeRobot asks for it). A stream that starts late (B-frame delay without an edit list)
@@ -173,11 +193,13 @@ class DatasetReader:
             stop = max(shift + span.to_s + frame_s, targets[-1]) + half
             if span.next_s is not None:
                 stop = min(stop, shift + span.next_s - half)
-        h, w = ep.extra.get("sketchify/height"), ep.extra.get("sketchify/width")
+        # our exporter pads smaller frames onto the dataset's canvas and records each size
+        h = ep.extra.get(f"sketchify/{camera}/height") or ep.extra.get("sketchify/height")
+        w = ep.extra.get(f"sketchify/{camera}/width") or ep.extra.get("sketchify/width")
         crop = (int(h), int(w)) if h and w else None
         decoded = video.span(float(targets[0]), stop, half, lambda f: self._jpeg.submit(f, crop))
         if stop is None:  # v2.1: one episode per file
-            self.close_video()
+            self.close_video(camera)
         picked = match_frames(decoded, targets, half, span.path, ep.index, spare_rows(len(ts)))
         return [Frame(format="jpeg", data=job.result()) for job in picked]
 
