@@ -231,3 +231,74 @@ def test_long_keys_use_deterministic_pax_headers(tmp_path):
     _same(back, _sample(key))
     with tarfile.open(tmp_path / "a.tar") as tar:
         assert tar.pax_headers == {} and all(m.name.startswith(key) for m in tar)
+
+
+def _tarfile_shard(path, samples) -> None:
+    """The shard as Python's tarfile writes it (how ShardWriter wrote shards before shards.tar):
+    PAX format, members in sorted order, mtime 0, mode 0644, no owners."""
+    from sketchify.shards.writer import sample_members
+
+    with tarfile.open(path, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for sample in samples:
+            for name, data in sorted(sample_members(sample)):
+                info = tarfile.TarInfo(name)
+                info.size, info.mtime, info.mode, info.uid, info.gid = len(data), 0, 0o644, 0, 0
+                info.uname = info.gname = ""
+                tar.addfile(info, io.BytesIO(data))
+
+
+def test_shard_bytes_are_tarfiles(tmp_path):
+    """shards.tar writes the bytes tarfile wrote (old shards and new ones are alike), long
+    PAX names included; the members come in sorted order."""
+    samples = [*_samples(), _sample("k" * 150)]
+    write_shard(tmp_path / "ours.tar", samples)
+    _tarfile_shard(tmp_path / "tarfile.tar", samples)
+    assert (tmp_path / "ours.tar").read_bytes() == (tmp_path / "tarfile.tar").read_bytes()
+
+
+def test_tar_headers_match_tarfile():
+    from sketchify.shards.tar import member_header
+
+    for name, size in (("a.meta.json", 0), ("k" * 90 + ".obs.0001.jpg", 12345), ("ü.png", 7), ("x" * 120, 1)):
+        info = tarfile.TarInfo(name)
+        info.size, info.mtime, info.mode, info.uid, info.gid = size, 0, 0o644, 0, 0
+        info.uname = info.gname = ""
+        assert member_header(name, size) == info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+
+
+def _cameras_sample(key: str = "two", t: int = 3) -> ShardSample:
+    base = _sample(key, t)
+    views = {"top": base.obs, "top-x": tuple(("png", _image(50 + i, "png")) for i in range(t))}
+    meta = {**base.meta, "goal_camera": "top-x"}
+    return ShardSample(key, meta, base.goal, base.sketch, base.actions, base.timestamps, (), base.state,
+                       views=views, goal_camera="top-x")  # fmt: skip
+
+
+def test_several_cameras_round_trip_in_member_order(tmp_path):
+    sample = _cameras_sample()
+    assert sample.obs == sample.views["top-x"]
+    write_shard(tmp_path / "s.tar", [sample, _sample("one")])
+    _tarfile_shard(tmp_path / "t.tar", [sample, _sample("one")])  # sorted names: the same bytes
+    assert (tmp_path / "s.tar").read_bytes() == (tmp_path / "t.tar").read_bytes()
+    two, one = read_shard(tmp_path / "s.tar")
+    assert two.cameras == ("top-x", "top") and two.goal_camera == "top-x"  # member order: "-" < "."
+    assert two.views == sample.views and two.obs == sample.views["top-x"]
+    assert one.cameras == () and one.views == {} and one.obs == _sample("one").obs
+    with tarfile.open(tmp_path / "s.tar") as tar:
+        names = [m.name for m in tar if ".obs." in m.name and m.name.startswith("two.")]
+    assert names == [*(f"two.obs.top-x.{i:04d}.png" for i in range(3)), *(f"two.obs.top.{i:04d}.jpg" for i in range(3))]
+    assert np.array_equal(two.camera_frame_rgb("top-x", 1), cv2.imdecode(np.frombuffer(_image(51, "png"), np.uint8), cv2.IMREAD_COLOR)[..., ::-1])
+
+
+def test_a_sample_with_both_frame_layouts_is_refused(tmp_path):
+    from sketchify.shards.tar import archive_end, member
+
+    sample = _cameras_sample()
+    data = b"".join(member(f"two.{n}", d) for n, d in (
+        ("actions.npy", encode_npy(sample.actions)), ("goal.jpg", sample.goal), ("meta.json", b"{}"),
+        ("obs.0000.jpg", sample.obs[0][1]), ("obs.top.0000.jpg", sample.obs[0][1]),
+        ("sketch.png", sample.sketch), ("timestamps.npy", encode_npy(sample.timestamps[:1])),
+    ))  # fmt: skip
+    (tmp_path / "bad.tar").write_bytes(data + archive_end(len(data)))
+    with pytest.raises(ShardError, match="both of one camera and of named cameras"):
+        list(read_shard(tmp_path / "bad.tar"))
