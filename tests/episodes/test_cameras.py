@@ -113,3 +113,20 @@ def test_a_one_camera_pipeline_echoes_as_before():
     p = pipeline_from_dict({"source": {"image_topics": ["observation.images.top", "/wrist/image_raw"], "goal_camera": "wrist_image_raw"}})
     assert p.to_dict()["source"]["image_topics"] == ["observation.images.top", "/wrist/image_raw"]
     assert p.cameras == ("observation.images.top", "/wrist/image_raw") and p.goal_topic == "/wrist/image_raw"
+
+
+def test_relabel_writes_both_cameras_of_a_bag(tmp_path):
+    from sketchify.cli import main
+    from sketchify.shards import open_shards, read_manifest
+
+    (tmp_path / "in").mkdir()
+    write_ros1(tmp_path / "in" / "rec.bag", two_cameras())
+    toml = tmp_path / "p.toml"
+    toml.write_text(f'[source]\nimage_topics = ["{FRONT}", "{WRIST}"]\ngoal_camera = "{WRIST}"\n[actions]\nmax_skew_ms = 20\n')
+    out = tmp_path / "out"
+    assert main(["relabel", str(tmp_path / "in"), str(out), "--goal-mix", "image=1", "--workers", "1", "--pipeline", str(toml)]) == 0
+    (sample,) = open_shards(out)
+    assert sample.cameras == ("camera_image_compressed", "wrist_image_compressed") and len(sample) == 6
+    assert sample.goal_camera == "wrist_image_compressed" and sample.goal == sample.views["wrist_image_compressed"][-1][1]
+    assert [c["topic"] for c in sample.meta["cameras"]] == [FRONT, WRIST]
+    assert read_manifest(out)["goal_camera"] == "wrist_image_compressed"
