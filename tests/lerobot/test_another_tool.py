@@ -19,6 +19,7 @@ import av
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 
 from sketchify.cli import main
 from sketchify.episodes.images import decode_compressed
@@ -72,7 +73,9 @@ def _stats(values: np.ndarray) -> dict[str, list]:
             "std": values.std(0).tolist(), "count": [len(values)]}  # fmt: skip
 
 
-def write_other_tool_dataset(root: Path) -> Path:
+def write_other_tool_dataset(root: Path, inclusive_end: bool = False) -> Path:
+    """``inclusive_end``: ``to_timestamp`` is the segment's last frame's time (some writers),
+    not its end (LeRobot's ``from + length / fps``)."""
     meta: list[dict] = []
     index = 0
     for file_index, first in enumerate(range(0, len(LENGTHS), PER_FILE)):
@@ -97,6 +100,7 @@ def write_other_tool_dataset(root: Path) -> Path:
                    "meta/episodes/chunk_index": 0, "meta/episodes/file_index": int(ep >= 4)}  # fmt: skip
             for cam in CAMERAS:
                 lo, hi = spans[cam][k]
+                hi -= 1 / FPS if inclusive_end else 0
                 row |= {f"videos/{cam}/chunk_index": 0, f"videos/{cam}/file_index": file_index,
                         f"videos/{cam}/from_timestamp": lo, f"videos/{cam}/to_timestamp": hi}  # fmt: skip
             for stat, value in _stats(acts).items():
@@ -147,8 +151,9 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return 99.0 if mse == 0 else float(10 * np.log10(255.0**2 / mse))
 
 
-def test_another_tools_v3_dataset_with_missing_videos(tmp_path):
-    root = write_other_tool_dataset(tmp_path / "other_tool")
+@pytest.mark.parametrize("inclusive_end", [False, True], ids=["end", "last-frame"])
+def test_another_tools_v3_dataset_with_missing_videos(tmp_path, inclusive_end):
+    root = write_other_tool_dataset(tmp_path / "other_tool", inclusive_end)
     (root / "videos/observation.images.wrist_cam/chunk-000/file-001.mp4").unlink()  # episodes 3, 4, 5
     pipeline = tmp_path / "other.toml"
     pipeline.write_text('[source]\nimage_topic = "observation.images.wrist_cam"\n\n[actions]\nfield = "actions"\n')
@@ -176,10 +181,34 @@ def test_another_tools_v3_dataset_with_missing_videos(tmp_path):
         stamps = [round(data["timestamp"][i] * 1e6) * 1000 for i in rows]
         assert sample.timestamps.tolist() == stamps
         assert sample.meta["image"]["topic"] == "observation.images.wrist_cam"
-        for t in (0, LENGTHS[ep] - 1):  # the wrist camera's frames, not the front one's
+        for t in range(LENGTHS[ep]):  # every row's frame of the wrist camera, not the front one's
             assert psnr(decode_compressed(sample.obs[t][1]), _pixels(ep, t, 1)) > 30
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["totals"]["steps"] == sum(LENGTHS[i] for i in (0, 1, 2, 6))
+
+
+@pytest.mark.parametrize("inclusive_end", [False, True], ids=["end", "last-frame"])
+def test_another_tools_dataset_with_both_cameras(tmp_path, inclusive_end):
+    """Both cameras into the shards, the wrist camera making the goal: an episode without one
+    camera's video is a failure, the others have every row's frame of each camera."""
+    root = write_other_tool_dataset(tmp_path / "other_tool", inclusive_end)
+    (root / "videos/observation.images.front/chunk-000/file-002.mp4").unlink()  # episode 6
+    pipeline = tmp_path / "other.toml"
+    pipeline.write_text('[source]\nimage_topics = ["observation.images.front", "observation.images.wrist_cam"]\n'
+                        'goal_camera = "wrist_cam"\n\n[actions]\nfield = "actions"\n')  # fmt: skip
+    out = tmp_path / "out"
+    args = ["relabel", str(root), str(out), "--pipeline", str(pipeline), "--goal-mix", "image=1", "--workers", "1"]
+    assert main(args) == 3
+    failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
+    assert [f["episode"] for f in failures] == ["other_tool_000006"] and "front" in failures[0]["reason"]
+    samples = {s.key: s for s in open_shards(out)}
+    assert sorted(samples) == [f"other_tool_{i:06d}" for i in range(6)]
+    for ep in range(6):
+        sample = samples[f"other_tool_{ep:06d}"]
+        assert len(sample) == LENGTHS[ep] and sample.cameras == ("front", "wrist_cam") and sample.goal_camera == "wrist_cam"
+        for t in range(LENGTHS[ep]):
+            assert psnr(sample.camera_frame_rgb("front", t), _pixels(ep, t, 0)) > 30
+            assert psnr(sample.camera_frame_rgb("wrist_cam", t), _pixels(ep, t, 1)) > 30
 
 
 def test_another_tools_dataset_needs_the_pipeline_to_choose(tmp_path):
