@@ -160,3 +160,15 @@ def test_export_writes_each_camera_and_reads_back(shards, tmp_path):
         assert np.array_equal(a.actions, b.actions) and np.array_equal(a.timestamps, b.timestamps)
         for cam in ("top", "wrist"):
             assert min(psnr(a.camera_frame_rgb(cam, t), b.camera_frame_rgb(cam, t)) for t in range(len(a))) > 30
+
+
+def test_inspect_names_the_chosen_cameras(dataset, tmp_path):
+    from sketchify.episodes.reader import inspect_recording
+    from sketchify.pipeline import pipeline_from_dict
+
+    pipe = pipeline_from_dict({"source": {"image_topics": ["observation.images.top", "observation.images.wrist"], "goal_camera": "wrist"}})
+    entry = inspect_recording(dataset, pipe)
+    assert entry["error"] is None and not entry["warnings"]
+    assert entry["lerobot"]["cameras"] == ["observation.images.top", "observation.images.wrist"]
+    assert entry["lerobot"]["camera"] == "observation.images.wrist"
+    assert [e["frames"] for e in entry["episodes"]] == [6, 5, 7]

@@ -36,6 +36,8 @@ def inspect_dataset(entry: dict[str, Any], root: Path, pipeline: Pipeline) -> No
         "camera": choice.camera,
         "action_feature": choice.action,
     }
+    if choice.cameras:  # several cameras chosen; ``camera`` makes the goal
+        entry["lerobot"]["cameras"] = list(choice.cameras)
     if choice.camera is not None:
         entry["image"] = _camera_entry(ds, choice.camera)
     problems = [e for e in (choice.camera_error, choice.action_error) if e is not None]
