@@ -144,7 +144,7 @@ class DatasetReader:
         if choice.cameras:  # several cameras, each by its camera name
             names = {camera_name(key): key for key in choice.cameras}
             views = {name: tuple(per_camera[key][:n]) for name, key in names.items()}
-            views[camera_name(choice.camera)] = frames = views[camera_name(choice.camera)]
+            frames = views[camera_name(choice.camera)]  # the same tuple: Episode checks it is
             meta["image_topics"] = list(choice.cameras)
             meta["camera_topics"] = names
         dim = rows.actions.shape[1]
