@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from sketchify import __version__
+from sketchify.pipeline import camera_name
 from sketchify.relabel.config import RelabelConfig, worker_count
 from sketchify.relabel.engines import Engine, make_engine
 from sketchify.relabel.errors import RelabelError
@@ -54,6 +55,7 @@ class RelabelSummary:
     reused_shards: int
     workers: frozenset[tuple[str, int]] = frozenset()  # (host, pid) of the processes that ran parts
     peak_rss_kb: int = 0  # the largest peak RSS of those processes
+    dropped_no_frame: int = 0  # trailing rows of short videos, left out of their samples
 
     @property
     def exit_code(self) -> int:
@@ -61,9 +63,10 @@ class RelabelSummary:
 
     def line(self) -> str:
         reused = f" ({self.reused_shards} reused)" if self.reused_shards else ""
+        dropped = f"; {self.dropped_no_frame} rows without a video frame dropped" if self.dropped_no_frame else ""
         return (
             f"relabelled {self.episodes} episodes, {self.steps} steps into {self.shards} shards"
-            f"{reused}; {self.failures} failures; {self.seconds:.1f} s"
+            f"{reused}; {self.failures} failures{dropped}; {self.seconds:.1f} s"
         )
 
 
@@ -191,6 +194,9 @@ def _finish(
         "steps": sum(e["steps"] for e in ordered),
         "failures": len(failures),
     }
+    dropped = sum(int(e.get("dropped_no_frame", 0)) for e in ordered)
+    if dropped:
+        manifest["totals"]["dropped_no_frame"] = dropped
     write_failures(out, failures)
     write_manifest(out, manifest)
     return RelabelSummary(
@@ -202,6 +208,7 @@ def _finish(
         reused_shards=reused,
         workers=frozenset(ran),
         peak_rss_kb=max(ran.values(), default=0),
+        dropped_no_frame=dropped,
     )
 
 
@@ -231,7 +238,7 @@ def _new_manifest(
         "sha256": info.sha256,
         "config": info.config,
     }
-    return {
+    manifest = {
         "version": MANIFEST_VERSION,
         "tool": f"sketchify {__version__}",
         "config": {
@@ -250,6 +257,11 @@ def _new_manifest(
         "complete": False,
         "shards": [],
     }
+    pipeline = config.pipeline
+    if pipeline.cameras:  # several cameras; a one-camera manifest stays as it was
+        manifest["cameras"] = [{"name": camera_name(t), "topic": t} for t in pipeline.cameras]
+        manifest["goal_camera"] = camera_name(pipeline.goal_topic or "")
+    return manifest
 
 
 def _progress(config: RelabelConfig, shards: list[ShardPlan], kept: Mapping[str, Any]) -> Any:
