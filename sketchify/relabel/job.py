@@ -182,6 +182,9 @@ def _finish(
     started: float,
     ran: Mapping[tuple[str, int], int],
 ) -> RelabelSummary:
+    # Attempt files of parts whose task died mid-write (a lost Ray node): their parts were
+    # redone under attempt names of their own (shard_writer.py), so nothing else needs them.
+    remove_temps(out)
     ordered = [entries[s.name] for s in shards]
     failures = [f for e in ordered for f in e["failures"]] + _duplicate_keys(out, ordered)
     manifest["shards"] = ordered

@@ -3,7 +3,16 @@
 A tar archive is its members one after another, then two zero blocks and zero padding to a
 multiple of the record size (10240 bytes). So each part of a shard (``plan.PartPlan``) is
 written as members only, under ``<shard>.part<k>.tmp`` in OUT, and the shard is assembled by
-copying its parts in order into ``<shard>.tmp``, ending the archive, fsync and rename. The bytes
+copying its parts in order into ``<shard>.tmp``, ending the archive, fsync and rename.
+
+A part is safe to run twice (a Ray task retried after its node was lost, while the first
+attempt may still be writing): each attempt writes its own file,
+``<shard>.part<k>.<attempt>.tmp`` (``attempt``: 12 random hex digits), and publishes it with
+one rename onto ``<shard>.part<k>.tmp`` once it is complete. A rename is atomic, so the part's
+name holds nothing or one attempt's whole bytes, never two attempts' interleaved, and never a
+part cut short; a later attempt replaces it with the same bytes (a part is a pure function of
+its plan entry). The driver joins a part only once a task has returned it, after its rename.
+An attempt killed mid-write leaves only its own file, which the job removes when it ends. The bytes
 are exactly those ``sketchify.shards.ShardWriter`` writes for the same samples (tested), and do
 not depend on which worker, process or machine wrote which part.
 
@@ -18,6 +27,7 @@ import hashlib
 import io
 import os
 import re
+import secrets
 import tarfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -31,12 +41,18 @@ from sketchify.shards.writer import encode_json, encode_npy, frame_digits
 
 BLOCK = tarfile.BLOCKSIZE  # 512
 RECORD = tarfile.RECORDSIZE  # 10240
-_PART = re.compile(r"^(shard-\d{6}\.tar)\.part(\d{4})$")
+_PART = re.compile(r"^(shard-\d{6}\.tar)\.part(\d{4})(\.[0-9a-f]{12})?$")
 _MODE, _MTIME = 0o644, 0
 
 
 def part_name(shard: str, index: int) -> str:
     return f"{shard}.part{index:04d}{TMP_SUFFIX}"
+
+
+def attempt_name(shard: str, index: int) -> str:
+    """The file one attempt at a part writes before renaming it to ``part_name``: a name no
+    other attempt, on any node, writes (random, not the pid: two nodes can share a pid)."""
+    return f"{shard}.part{index:04d}.{secrets.token_hex(6)}{TMP_SUFFIX}"
 
 
 def is_part(name: str) -> bool:
@@ -75,17 +91,23 @@ def _member(name: str, data: bytes) -> bytes:
 @dataclass
 class PartWriter:
     """Writes one part (members only) to ``path``: ``with PartWriter(p) as w: w.write(head)``.
-    A failure removes the file and raises ShardError naming the shard."""
+    It writes an attempt file of its own and renames it to ``path`` on leaving, so ``path``
+    appears complete or not at all (the module docstring). A failure removes the attempt file
+    and raises ShardError naming the shard."""
 
     path: Path
     shard: Path
     keys: list[str] = field(default_factory=list)
     steps: int = 0
     _file: io.BufferedWriter | None = None
+    _attempt: Path | None = None
 
     def __enter__(self) -> PartWriter:
+        match = _PART.match(self.path.name.removesuffix(TMP_SUFFIX))
+        assert match is not None and match.group(3) is None, f"not a part name: {self.path.name}"
+        self._attempt = self.path.with_name(attempt_name(match.group(1), int(match.group(2))))
         try:
-            self._file = open(self.path, "wb")
+            self._file = open(self._attempt, "wb")
         except OSError as err:
             raise ShardError(f"{self.shard}: cannot write shard: {err}") from err
         return self
@@ -123,9 +145,17 @@ class PartWriter:
                 f.close()
             except OSError as err:
                 error = err
-        if exc_type is not None or error is not None:
-            with contextlib.suppress(OSError):
-                self.path.unlink()
+        attempt = self._attempt
+        if attempt is None:
+            return
+        if exc_type is None and error is None:
+            try:
+                os.replace(attempt, self.path)  # published whole: the module docstring
+                return
+            except OSError as err:
+                error = err
+        with contextlib.suppress(OSError):
+            attempt.unlink()
         if exc_type is None and error is not None:
             raise ShardError(f"{self.shard}: cannot write shard: {error}") from error
 

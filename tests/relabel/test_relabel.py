@@ -432,11 +432,15 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
     # Kill a worker while the long part is being written. (Timed on the first shard written
     # instead, the kill could land after every part was done under load: the main process,
     # starved, assembles shards late, and the job then rightly ends with 0.)
-    long_part = out / part_name("shard-000000.tar", 0)
-    proc, workers = _relabel_with_workers(args, long_part.exists)
+    # (a part is written under an attempt name of its own, renamed to part_name once whole)
+    def long_part() -> list[Path]:
+        return sorted(out.glob(part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"))
+
+    proc, workers = _relabel_with_workers(args, lambda: bool(long_part()))
     assert workers and proc.poll() is None
     # the worker writing it: an idle one's death loses nothing, and the job may rightly end 0
-    os.kill((holding(workers, long_part) or workers)[0], signal.SIGKILL)
+    writing = [pid for path in long_part() for pid in holding(workers, path)]
+    os.kill((writing or workers)[0], signal.SIGKILL)
     assert not (out / "shard-000000.tar").exists(), "the long part ended before the kill"
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -30,6 +31,15 @@ from sketchify.relabel.worker import (
 # Parts in flight per CPU the tasks can use: enough to keep every worker busy, few enough that
 # a Ctrl-C or a failure has little to cancel.
 _IN_FLIGHT_PER_SLOT = 2
+# A task whose worker process or node dies is run again by Ray on the nodes left, this many
+# times: a part is safe to run twice (shard_writer.py: attempt files, one rename). An exception
+# the task raises is not retried: it is about the task's input or OUT, the same on any node.
+TASK_RETRIES = 3
+# With no live node able to run a task (every node lost), the driver gives up after this long
+# (counted from when Ray has marked the last one dead: its health checks, 3 s x 5 by default),
+# rather than wait for nodes that may never come back; --resume finishes the job later.
+NO_NODE_TIMEOUT_S = 30.0
+_POLL_S = 1.0  # how often the driver looks at the nodes while no task finishes
 
 
 def _part_in(cwd: str, settings: WorkerSettings, part: PartPlan) -> PartResult:
@@ -86,13 +96,19 @@ class RayEngine:
         threads = spec.threads if spec is not None else 1
         self.slots = max(1, int(resources.get("CPU", 1)) // threads)
         self.spec = spec if spec is None or not gpus else dataclasses.replace(spec, device="cuda")
-        options = {"num_cpus": threads, "num_gpus": 1 if gpus and spec is not None else 0}
+        self._need = {"CPU": threads, "GPU": 1 if gpus and spec is not None else 0}
+        options = {"num_cpus": threads, "num_gpus": self._need["GPU"],
+                   "max_retries": TASK_RETRIES, "retry_exceptions": False}
         self._part = ray.remote(**options)(_part_in)
         self._describe = ray.remote(**options)(_describe_in)
         self._pending: list[Any] = []
+        self._no_node_since: float | None = None
 
     def describe(self) -> TranslatorInfo:
-        return self._get(self._describe.remote(os.getcwd(), self.spec))
+        ref = self._describe.remote(os.getcwd(), self.spec)
+        while not self._ray.wait([ref], num_returns=1, timeout=_POLL_S)[0]:
+            self._check_nodes()
+        return self._get(ref)
 
     def read_ahead(self, pipeline: Pipeline, seed: int, parts: Sequence[PartPlan]) -> None:
         """Nothing: tasks read their own parts, on whichever node runs them."""
@@ -107,8 +123,40 @@ class RayEngine:
         while todo or self._pending:
             while todo and len(self._pending) < limit:
                 self._pending.append(self._part.remote(cwd, settings_ref, todo.pop()))
-            done, self._pending = ray.wait(self._pending, num_returns=1)
+            done, self._pending = ray.wait(self._pending, num_returns=1, timeout=_POLL_S)
+            if not done:
+                self._check_nodes()
+                continue
             yield self._get(done[0])
+
+    def _check_nodes(self) -> None:
+        """Raise once no live node has been able to run a task for NO_NODE_TIMEOUT_S. Ray
+        retries a lost node's tasks on the nodes left, and waits (forever) for one to join when
+        none is left."""
+        if self._live_slots():
+            self._no_node_since = None
+            return
+        now = time.monotonic()
+        if self._no_node_since is None:
+            self._no_node_since = now
+        elif now - self._no_node_since >= NO_NODE_TIMEOUT_S:
+            raise RelabelError(
+                f"--engine ray: no live Ray node can run a part (every node with "
+                f"{self._need['CPU']} CPU{'s' if self._need['CPU'] > 1 else ''}"
+                f"{' and a GPU' if self._need['GPU'] else ''} is gone) for {NO_NODE_TIMEOUT_S:.0f} s; "
+                "rerun with --resume once the cluster has nodes again"
+            )
+
+    def _live_slots(self) -> int:
+        """Live nodes whose resources fit one task (a node Ray has not yet marked dead counts)."""
+        try:
+            nodes = self._ray.nodes()
+        except Exception:  # the head itself unreachable: no node can be reached either
+            return 0
+        return sum(
+            1 for n in nodes
+            if n.get("Alive") and all(n.get("Resources", {}).get(k, 0) >= v for k, v in self._need.items())
+        )  # fmt: skip
 
     def close(self) -> None:
         for ref in self._pending:
