@@ -4,6 +4,13 @@
 architecture (``policy_config``), the action tokenizer's statistics, the training config and the
 step, so the file alone rebuilds the policy. ``optimizer.safetensors``: AdamW's moments per
 parameter (named, checked on load) and the param groups, for ``--resume``.
+
+Never half-written: each file is written under a temporary name, fsynced and renamed
+(``atomic_write_bytes``), so a full disk or a kill leaves the previous file whole and loadable.
+A checkpoint is three files, written in this order: ``checkpoints/step-N``, ``policy``,
+``optimizer``. A run stopped between them (a rank's death ends the others at any point) leaves
+a policy one checkpoint ahead of the optimizer; ``resume_checkpoint`` then takes the policy of
+the optimizer's step from ``checkpoints/``, so ``--resume`` always starts from a matching pair.
 """
 
 from __future__ import annotations
@@ -97,6 +104,34 @@ def load_policy_checkpoint(path: str | Path) -> PolicyCheckpoint:
         raise PolicyError(f"{path}: bad checkpoint metadata: {err}") from err
     except PolicyError as err:
         raise PolicyError(f"{path}: {err}") from err
+
+
+def resume_checkpoint(out: Path, policy_file: str, optimizer_file: str) -> PolicyCheckpoint:
+    """The policy to resume ``out``'s run from: the one of the step ``optimizer_file`` was saved
+    at (``policy_file``, else that step's copy in ``checkpoints/``; the module docstring)."""
+    policy = load_policy_checkpoint(out / policy_file)
+    step = _optimizer_step(out / optimizer_file)
+    if step == policy.step:
+        return policy
+    copy = out / "checkpoints" / f"step-{step:06d}.safetensors"
+    if not copy.is_file():
+        raise PolicyError(f"{out}: {optimizer_file} is from step {step}, {policy_file} from {policy.step}, "
+                          f"and {copy.name} is gone; no matching pair to resume from")
+    return load_policy_checkpoint(copy)
+
+
+def _optimizer_step(path: Path) -> int:
+    """The step in an optimizer file's metadata (its header only: the moments are not read)."""
+    try:
+        with open(path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            meta = json.loads(f.read(n)).get("__metadata__") or {}
+        return int(meta["step"])
+    except FileNotFoundError:
+        raise PolicyError(f"{path}: no such checkpoint (the run stopped before its first checkpoint "
+                          "was complete: start it again without --resume)") from None
+    except (OSError, ValueError, KeyError, UnicodeDecodeError) as err:
+        raise PolicyError(f"{path}: bad optimizer checkpoint: {err}") from err
 
 
 def load_weights(path: str | Path, network: nn.Module, state_dict: dict[str, torch.Tensor]) -> None:

@@ -32,8 +32,8 @@ from sketchify.policy.action_tokenizer import ActionTokenizer
 from sketchify.policy.checkpoint import (
     PolicyCheckpoint,
     load_optimizer,
-    load_policy_checkpoint,
     load_weights,
+    resume_checkpoint,
     save_optimizer,
     save_policy,
 )
@@ -49,6 +49,7 @@ from sketchify.policy.data import (
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
 from sketchify.policy.network import PolicyNetwork
+from sketchify.policy.ranks import RankWatch, collective_timeout, watch_ranks
 from sketchify.translate.precisions import resolve_training_precision
 
 POLICY_FILE = "policy.safetensors"
@@ -214,6 +215,7 @@ class Distributed:
     rank: int
     world_size: int
     device: torch.device
+    watch: RankWatch | None = None  # the other ranks on this host (ranks.py); None on one process
 
 
 def setup_distributed(device: str) -> Distributed:
@@ -229,9 +231,12 @@ def setup_distributed(device: str) -> Distributed:
     if device == "cuda":
         torch.cuda.set_device(local_rank)
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+        # a collective that waits longer than this is an error, not a hang (ranks.py)
+        dist.init_process_group("nccl" if device == "cuda" else "gloo", timeout=collective_timeout())
     dev = torch.device("cuda", local_rank) if device == "cuda" else torch.device("cpu")
-    return Distributed(dist.get_rank(), dist.get_world_size(), dev)
+    rank, world = dist.get_rank(), dist.get_world_size()
+    # a rank that dies ends the others in seconds, with one line naming it
+    return Distributed(rank, world, dev, watch_ranks(rank, world))
 
 
 def all_sum(values: torch.Tensor, dist_info: Distributed) -> torch.Tensor:
@@ -364,7 +369,7 @@ class _Run:
 
 def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     out = Path(cfg.out)
-    ckpt = load_policy_checkpoint(out / POLICY_FILE) if resume else None
+    ckpt = resume_checkpoint(out, POLICY_FILE, OPTIMIZER_FILE) if resume else None
     cfg = resumed_config(ckpt.train_config, cfg) if ckpt else cfg.resolved()
     dist_info = setup_distributed(cfg.device)
     out.mkdir(parents=True, exist_ok=True)
@@ -395,7 +400,10 @@ def _finish(run: _Run) -> None:
     if run.dist.world_size > 1:
         import torch.distributed as dist
 
-        dist.barrier()
+        dist.barrier()  # every rank has finished: one that exits from here on is not a fault
+        if run.dist.watch is not None:
+            run.dist.watch.disarm()
+        dist.barrier()  # no rank exits before all have disarmed
         dist.destroy_process_group()
 
 
