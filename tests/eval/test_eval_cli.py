@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -14,7 +15,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from procs import kill_a_spawned_worker
+from procs import spawned_workers
 
 from sketchify.cli import main
 from sketchify.eval import agents
@@ -106,15 +107,41 @@ def test_resume_after_kill_9(small: list[str], reference: Path, tmp_path: Path) 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_a_dead_worker_stops_the_run_and_resume_finishes_it(small: list[str], reference: Path,
                                                             tmp_path: Path) -> None:
-    """A worker killed mid-run (OOM killer, kill -9) is an error, not a run waiting forever
-    for its lost episodes; --resume then completes the same bytes."""
+    """A worker killed mid-run (OOM killer, kill -9) is an error of one line, not a run waiting
+    forever for its lost episodes; the episodes finished before it are kept, and --resume then
+    completes the same bytes (docs/design.md, "Faults")."""
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "sketchify", "eval", *small, "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    err = kill_a_spawned_worker(proc)
-    assert proc.returncode == 1 and "died" in err and "--resume" in err, err
-    assert main(["eval", *small, "--out", str(out), "--resume"]) == 0
+    try:
+        # mid-run: an episode is finished (it must survive the kill) and others are not
+        deadline = time.monotonic() + 120
+        while not list((out / "episodes").glob("*.json")) and proc.poll() is None:
+            assert time.monotonic() < deadline, "no episode finished"
+            time.sleep(0.01)
+        workers = spawned_workers(proc.pid)
+        assert workers and proc.poll() is None, "the run ended before the kill"
+        os.kill(workers[0], signal.SIGKILL)
+        killed = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+        took = time.monotonic() - killed
+    finally:
+        proc.kill()
+    # sketchify's lines (the progress bar, redrawn with \r, shares stderr)
+    lines = [line.rpartition("\r")[2] for line in err.splitlines() if "sketchify" in line]
+    assert proc.returncode == 1 and len(lines) == 1 and lines[0].startswith("sketchify eval: "), err
+    assert "died" in lines[0] and "--resume" in lines[0] and took < 30, (took, err)
+    kept = _episode_digests(out)
+    assert kept and len(kept) < len(_episode_digests(reference))
+    assert main(["eval", *small, "--workers", "2", "--out", str(out), "--resume"]) == 0
     assert (out / "metrics.json").read_bytes() == (reference / "metrics.json").read_bytes()
+    after = _episode_digests(out)
+    assert {k: after[k] for k in kept} == kept  # reused as they were, not run again
+    assert json.loads((out / "run.json").read_text())["resumed_episodes"] == len(kept)
+
+
+def _episode_digests(out: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((out / "episodes").glob("*.json"))}
 
 
 class _NanOnKnockOver:
