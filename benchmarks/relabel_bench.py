@@ -25,11 +25,17 @@ every column measured here:
 Last, per engine, the throughput of each worker count over one worker's (the issue's ">= 1.8x"),
 and whether every run (each engine, worker count and repeat) wrote the same shard bytes.
 
+With ``--cpu`` each row is followed by the CPU time of every process of the job's fastest run
+and when it started (main, forkserver, workers): a second worker that waits shows as a late
+start or a short CPU time, and CPU time does not depend on the machine's other load as wall
+time does.
+
 With ``--big-mb N`` it also relabels one recording of about N MB (large noise frames) with 1 and
 2 workers and prints the peak RSS per worker.
 
     python benchmarks/relabel_bench.py --episodes 200 --frames 40 --size 256      # the issue's run
     python benchmarks/relabel_bench.py --episodes 16 --frames 8 --workers 1,2     # a quick check
+    python benchmarks/relabel_bench.py --episodes 300 --frames 60 --workers 1,2 --cpu  # who waits
     python benchmarks/relabel_bench.py --engines local,ray --big-mb 2000          # Ray, and RSS
 """
 
@@ -230,17 +236,87 @@ def relabel_run(data: Path, out: Path, workers: int, engine: str, args: argparse
     }  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-c", _RUN, json.dumps(config)], capture_output=True, text=True, env=env, cwd=REPO
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _RUN, json.dumps(config)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=env, cwd=REPO,
     )  # fmt: skip
+    cpu = ProcessCpu(proc.pid) if getattr(args, "cpu", False) else None
+    if cpu is not None:
+        while proc.poll() is None:
+            cpu.poll()
+            time.sleep(0.02)
+    stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise SystemExit(f"relabel ({engine}, {workers} workers) failed:\n{proc.stderr}")
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
+        raise SystemExit(f"relabel ({engine}, {workers} workers) failed:\n{stderr}")
+    result = json.loads(stdout.strip().splitlines()[-1])
     result["wall"] = wall
+    result["cpu"] = cpu.summary() if cpu is not None else None
     manifest = json.loads((out / "manifest.json").read_text())
     result["shards"] = [(e["name"], e["sha256"]) for e in manifest["shards"]]  # the bytes made
     return result
+
+
+class ProcessCpu:
+    """The CPU time of each process of a job's tree, from /proc (``--cpu``), polled while it runs:
+    where a worker waits shows as a late start or as a life much longer than its CPU time.
+    Roles: ``main``, ``forkserver``, ``worker`` (the forkserver's children), ``other``."""
+
+    def __init__(self, root: int) -> None:
+        self.root = root
+        self.tick = os.sysconf("SC_CLK_TCK")
+        self.seen: dict[int, dict] = {}
+
+    def poll(self) -> None:
+        children: dict[int, list[int]] = {}
+        stats: dict[int, list[str]] = {}
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            pid = int(stat.parent.name)
+            stats[pid] = fields
+            children.setdefault(int(fields[1]), []).append(pid)
+        todo, tree = [self.root], []
+        while todo:
+            pid = todo.pop()
+            tree.append(pid)
+            todo += children.get(pid, [])
+        for pid in tree:
+            if pid not in stats:
+                continue
+            f = stats[pid]
+            entry = self.seen.setdefault(pid, {"ppid": int(f[1]), "start": int(f[19]) / self.tick,
+                                               "cmd": _cmdline(pid)})
+            entry["cpu"] = (int(f[11]) + int(f[12])) / self.tick  # utime + stime
+            entry["last"] = time.monotonic()
+
+    def summary(self) -> list[dict]:
+        if not self.seen:
+            return []
+        t0 = self.seen[self.root]["start"] if self.root in self.seen else min(e["start"] for e in self.seen.values())
+        server = next((p for p, e in self.seen.items() if b"forkserver" in e["cmd"] and e["ppid"] == self.root), None)
+        rows = []
+        for pid, e in sorted(self.seen.items(), key=lambda kv: kv[1]["start"]):
+            role = ("main" if pid == self.root else "forkserver" if pid == server
+                    else "worker" if e["ppid"] == server else "other")
+            rows.append({"role": role, "pid": pid, "start_s": round(e["start"] - t0, 2),
+                         "cpu_s": round(e.get("cpu", 0.0), 2)})
+        return rows
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _cpu_line(engine: str, w: int, rows: list[dict]) -> str:
+    parts = [f"{r['role']} {r['cpu_s']:.2f} s from +{r['start_s']:.2f} s" for r in rows]
+    total = sum(r["cpu_s"] for r in rows)
+    return f"#   cpu ({engine}, {w} workers): " + "; ".join(parts) + f"; total {total:.2f} s"
 
 
 def _ctx():
@@ -266,6 +342,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--repeat", type=int, default=3,
                    help="relabel runs per row, the fastest printed (default 3: two shared cores are noisy)")
     p.add_argument("--plan", type=int, default=0, help="also time planning of this many recordings")
+    p.add_argument("--cpu", action="store_true",
+                   help="also print, per run, each process's CPU time and start (main, forkserver, "
+                        "workers): where a second worker waits, even on a shared machine")
     return p
 
 
@@ -335,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
                 walls[engine, w] = min(r["wall"] for r in runs[w])
                 made.update({(engine, w, i): r["shards"] for i, r in enumerate(runs[w])})
                 print(_row(engine, w, runs[w], starts, io_s, t_s), flush=True)  # type: ignore[arg-type]
+                if args.cpu:
+                    print(_cpu_line(engine, w, min(runs[w], key=lambda r: r["wall"])["cpu"]), flush=True)
                 shutil.rmtree(tmp / f"io{w}", ignore_errors=True)
         for (engine, w), wall in walls.items():
             if w > 1 and (engine, 1) in walls:
