@@ -35,6 +35,7 @@ from sketchify.policy.checkpoint import (
     load_optimizer,
     load_policy_checkpoint,
     load_weights,
+    resume_checkpoint,
     save_optimizer,
     save_policy,
 )
@@ -51,6 +52,7 @@ from sketchify.policy.data import (
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.loss_curve import write_loss_curve
 from sketchify.policy.network import PolicyNetwork
+from sketchify.policy.ranks import RankWatch, collective_timeout, watch_ranks
 
 POLICY_FILE = "policy.safetensors"
 RAW_FILE = "policy-raw.safetensors"  # with --ema: the weights being trained (policy.safetensors: their average)
@@ -231,6 +233,7 @@ class Distributed:
     rank: int
     world_size: int
     device: torch.device
+    watch: RankWatch | None = None  # the other ranks on this host (ranks.py); None on one process
 
 
 def setup_distributed(device: str) -> Distributed:
@@ -246,9 +249,12 @@ def setup_distributed(device: str) -> Distributed:
     if device == "cuda":
         torch.cuda.set_device(local_rank)
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+        # a collective that waits longer than this is an error, not a hang (ranks.py)
+        dist.init_process_group("nccl" if device == "cuda" else "gloo", timeout=collective_timeout())
     dev = torch.device("cuda", local_rank) if device == "cuda" else torch.device("cpu")
-    return Distributed(dist.get_rank(), dist.get_world_size(), dev)
+    rank, world = dist.get_rank(), dist.get_world_size()
+    # a rank that dies ends the others in seconds, with one line naming it
+    return Distributed(rank, world, dev, watch_ranks(rank, world))
 
 
 def all_sum(values: torch.Tensor, dist_info: Distributed) -> torch.Tensor:
@@ -312,8 +318,11 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
     if ckpt is not None:
         network = PolicyNetwork(ckpt.policy_config)
         path = Path(cfg.out) / (RAW_FILE if cfg.ema else POLICY_FILE)
-        state = load_policy_checkpoint(path).state_dict if cfg.ema else ckpt.state_dict
-        load_weights(path, network, state)
+        raw = load_policy_checkpoint(path) if cfg.ema else ckpt
+        if raw.step != ckpt.step:  # stopped between the raw weights and the optimizer
+            raise PolicyError(f"{path}: from step {raw.step}, the run's last whole checkpoint is step "
+                              f"{ckpt.step}; no matching pair to resume from")
+        load_weights(path, network, raw.state_dict)
         return network, ckpt.action_tokenizer
     actions, names = action_statistics(shards)
     tokenizer = ActionTokenizer.fit(actions, names, bins=PRESETS[cfg.preset].action_bins)
@@ -420,7 +429,7 @@ class _Run:
 
 def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     out = Path(cfg.out)
-    ckpt = load_policy_checkpoint(out / POLICY_FILE) if resume else None
+    ckpt = resume_checkpoint(out, POLICY_FILE, OPTIMIZER_FILE) if resume else None
     cfg = resumed_config(ckpt.train_config, cfg) if ckpt else cfg.resolved()
     dist_info = setup_distributed(cfg.device)
     out.mkdir(parents=True, exist_ok=True)
@@ -465,7 +474,10 @@ def _finish(run: _Run) -> None:
     if run.dist.world_size > 1:
         import torch.distributed as dist
 
-        dist.barrier()
+        dist.barrier()  # every rank has finished: one that exits from here on is not a fault
+        if run.dist.watch is not None:
+            run.dist.watch.disarm()
+        dist.barrier()  # no rank exits before all have disarmed
         dist.destroy_process_group()
 
 
