@@ -32,6 +32,7 @@ def _cmd(shards: Path, out: Path, *extra: str) -> list[str]:
 
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+# (a run takes ~20 s on a quiet 2-core machine; 600 s: one shared by a dozen jobs took ~250 s)
 
 
 def _rank_pid(torchrun: subprocess.Popen, rank: int) -> int | None:
@@ -62,7 +63,7 @@ def _weights(out: Path) -> dict[str, torch.Tensor]:
 def test_a_killed_rank_ends_the_run_then_resume_gives_the_same_weights(tmp_path):
     shards = write_synthetic_shards(tmp_path / "shards", episodes=4, per_shard=1, size=32)
     straight = subprocess.run(_cmd(shards, tmp_path / "straight"), capture_output=True, text=True,
-                              timeout=300, env=ENV)
+                              timeout=600, env=ENV)
     assert straight.returncode == 0, straight.stderr[-2000:]
 
     out = tmp_path / "run"
@@ -89,7 +90,7 @@ def test_a_killed_rank_ends_the_run_then_resume_gives_the_same_weights(tmp_path)
     assert len(ours) == 1 and f"rank 1 (pid {victim} " in ours[0] and "--resume" in ours[0], err[-2000:]
 
     resumed = subprocess.run(_cmd(shards, out, "--resume"), capture_output=True, text=True,
-                             timeout=300, env=ENV)
+                             timeout=600, env=ENV)
     assert resumed.returncode == 0, _ours(resumed.stderr) or resumed.stderr[-2000:]
     a, b = _weights(tmp_path / "straight"), _weights(out)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
