@@ -77,7 +77,7 @@ class TrainConfig:
     weight_decay: float = 0.01
     warmup_steps: int = -1  # -1: 5% of the steps, at most 1000
     grad_clip: float = 1.0
-    precision: str = "auto"  # "auto" (sketchify.translate.precisions.auto_compute) | "bf16" | "fp32"
+    precision: str = "auto"  # "auto" (sketchify.hardware.auto_compute) | "bf16" | "fp32"
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 500

@@ -52,7 +52,7 @@ def _load_metrics(path: Path) -> dict[str, Any]:
 
 def _machine(cfg: StudyConfig) -> dict[str, Any]:
     from sketchify.pools import usable_cores
-    from sketchify.translate.precisions import cpu_model
+    from sketchify.hardware import cpu_model
 
     gpu = None
     if cfg.size.recipe.device == "cuda":
