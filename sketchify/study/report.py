@@ -51,8 +51,8 @@ def _load_metrics(path: Path) -> dict[str, Any]:
 
 
 def _machine(cfg: StudyConfig) -> dict[str, Any]:
-    from sketchify.pools import usable_cores
     from sketchify.hardware import cpu_model
+    from sketchify.pools import usable_cores
 
     gpu = None
     if cfg.size.recipe.device == "cuda":
