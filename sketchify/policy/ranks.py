@@ -83,6 +83,15 @@ class RankWatch:
     def disarm(self) -> None:
         self._armed.clear()
 
+    def stop_if_a_rank_died(self, within_s: float) -> None:
+        """End this rank with the watch's line if a watched rank exits within ``within_s``
+        seconds (a failed collective: its peer's socket closed as it died); else return."""
+        if not self._armed.is_set() or not self._fds:
+            return
+        ready, _, _ = select.select(list(self._fds), [], [], within_s)
+        if ready:
+            self._stop()
+
     def dead(self) -> Peer | None:
         """A watched rank that has exited (now: no wait)."""
         ready, _, _ = select.select(list(self._fds), [], [], 0)

@@ -485,6 +485,17 @@ def train(cfg: TrainConfig, resume: bool = False,
           on_step: Callable[[int, dict[str, Any] | None], None] | None = None) -> TrainResult:
     """Train (or, with ``resume``, continue) the policy; ``on_step(step, row or None)`` after each step."""
     run = _prepare(cfg, resume)
+    try:
+        return _loop(run, on_step)
+    except RuntimeError:
+        # A collective fails the moment a dead rank's socket closes, which can be before its
+        # pidfd says it exited: give the watch a moment to name it, instead of gloo's error.
+        if run.dist.watch is not None:
+            run.dist.watch.stop_if_a_rank_died(within_s=5.0)
+        raise
+
+
+def _loop(run: _Run, on_step: Callable[[int, dict[str, Any] | None], None] | None) -> TrainResult:
     cfg, device, model, optimizer = run.cfg, run.dist.device, run.model, run.optimizer
     autocast = torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16")
     samples_per_step = cfg.batch_size * run.dist.world_size

@@ -87,7 +87,7 @@ def test_a_killed_rank_ends_the_run_then_resume_gives_the_same_weights(tmp_path)
     assert proc.returncode == 1 and took < 60, (took, err[-2000:])
     assert load_policy_checkpoint(out / "policy.safetensors").step < STEPS, "the kill came after the end"
     ours = _ours(err)
-    assert len(ours) == 1 and f"rank 1 (pid {victim} " in ours[0] and "--resume" in ours[0], err[-2000:]
+    assert len(ours) == 1 and f"rank 1 (pid {victim} " in ours[0] and "--resume" in ours[0], (victim, ours, err[-1000:])
 
     resumed = subprocess.run(_cmd(shards, out, "--resume"), capture_output=True, text=True,
                              timeout=600, env=ENV)
