@@ -41,6 +41,7 @@ from sketchify.policy.checkpoint import (
 )
 from sketchify.policy.config import PRESETS, PolicyConfig, resolve_config
 from sketchify.policy.data import (
+    ShardSurvey,
     ShardWindows,
     WindowConfig,
     action_statistics,
@@ -312,7 +313,8 @@ def resumed_config(stored: dict[str, Any], requested: TrainConfig) -> TrainConfi
     return dataclasses.replace(base, **{k: getattr(requested, k) for k in RESUME_OVERRIDES}).resolved()
 
 
-def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[Path]
+def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[Path],
+                 found: ShardSurvey | None
                  ) -> tuple[PolicyNetwork, ActionTokenizer]:
     """The network (restored when resuming) and its action tokenizer (statistics computed once)."""
     if ckpt is not None:
@@ -327,7 +329,8 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
     actions, names = action_statistics(shards)
     tokenizer = ActionTokenizer.fit(actions, names, bins=PRESETS[cfg.preset].action_bins)
     mean, std = state_statistics(shards) if cfg.state else ((), ())
-    goal_view = survey(shards).goal_view
+    assert found is not None, "a new run surveys its shards"
+    goal_view = found.goal_view
     torch.manual_seed(cfg.seed)
     network = PolicyNetwork(resolve_config(cfg.preset, goal=cfg.goal, image_size=cfg.image_size,
                                            history=cfg.history, chunk=cfg.chunk,
@@ -434,7 +437,10 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     dist_info = setup_distributed(cfg.device)
     out.mkdir(parents=True, exist_ok=True)
     shards = find_shards(cfg.shards)
-    network, tokenizer = _setup_model(cfg, ckpt, shards)
+    # One pass over the shards' meta.json, only where something needs it (a new model or a
+    # checkpoint written before it recorded its shards).
+    found = survey(shards) if not (ckpt and ckpt.data) else None
+    network, tokenizer = _setup_model(cfg, ckpt, shards, found)
     network = network.to(dist_info.device)
     optimizer, names = optimizer_for(network, cfg)
     start = load_optimizer(out / OPTIMIZER_FILE, optimizer, names) if ckpt else 0
@@ -452,16 +458,16 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     metrics = MetricsLog(out / METRICS_FILE, header, start if ckpt else None, dist_info.rank == 0)
     batches = iter(_loader(shards, tokenizer, network.cfg, cfg, dist_info, start))
     continuous = torch.tensor([not d for d in tokenizer.discrete], device=dist_info.device).repeat(network.cfg.chunk)
-    data = ckpt.data if ckpt and ckpt.data else shard_record(shards, network.cfg)
+    data = ckpt.data if ckpt and ckpt.data else shard_record(found, network.cfg)
     average = WeightAverage(network, cfg.ema, ckpt.state_dict if ckpt else None) if cfg.ema else None
     return _Run(cfg, dist_info, network, model, optimizer, names, tokenizer, start, metrics, batches,
                 data, average, continuous)
 
 
-def shard_record(shards: list[Path], pc: PolicyConfig) -> dict[str, Any]:
+def shard_record(found: ShardSurvey | None, pc: PolicyConfig) -> dict[str, Any]:
     """What the checkpoint records of its shards: the frame size most of their episodes have
     (eval renders at it by default) and the view the policy cuts from them."""
-    found = survey(shards)
+    assert found is not None
     sizes = found.frame_sizes
     record: dict[str, Any] = {"view": list(pc.view), "goal_view": list(pc.goal_view), "goal_size": found.goal_size}
     if sizes:
