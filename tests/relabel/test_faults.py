@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -65,7 +67,9 @@ def _connect(c, nodes: int) -> list:
 def _recordings(root: Path, n: int) -> Path:
     root.mkdir()
     for i in range(n):
-        write_recording(root, f"ep{i:02d}", "mcap", seed=i, n=24, size=64)
+        # 1500 frames: a part takes a few tenths of a second, so the watcher sees one written
+        # on the node it removes (at 24 frames a part was done in ~20 ms and CI saw none)
+        write_recording(root, f"ep{i:02d}", "mcap", seed=i, n=1500, size=32)
     bad = root / "ep03.mcap"  # an input failure: one failures.jsonl line, never retried
     bad.write_bytes(bad.read_bytes()[:300])
     return root
@@ -82,27 +86,39 @@ def _digests(out: Path) -> dict[str, str]:
 
 
 def _writer_on(node, out: Path) -> Path | None:
-    """An attempt file (a part being written) that a worker process of ``node`` has open."""
-    pids = descendants(node.all_processes["raylet"][0].process.pid)
+    """An attempt file (a part being written) that a worker process of ``node`` has open, with
+    that worker stopped (SIGSTOP) so that the part cannot end before the node is removed."""
+    raylet = node.all_processes.get("raylet")
+    if not raylet:  # the node is gone (or the cluster shut down)
+        return None
+    pids = descendants(raylet[0].process.pid)
     for path in out.glob("shard-*.tar.part*.*.tmp"):
-        if holding(pids, path):
-            return path
+        if writers := holding(pids, path):
+            for pid in writers:
+                os.kill(pid, signal.SIGSTOP)
+            if path.exists():  # not yet renamed to the part's name: the part is unfinished
+                return path
+            for pid in writers:  # it ended between the look and the stop
+                os.kill(pid, signal.SIGCONT)
     return None
 
 
 def _remove_when_writing(c, node, out: Path, seen: list[Path], deadline_s: float = 120) -> threading.Thread:
-    """Remove ``node`` (SIGKILL of its raylet and workers) as soon as one of its workers is
-    writing a part: that part's task is lost mid-write and has to run again elsewhere."""
+    """Remove ``node`` (SIGKILL of its raylet and workers) while one of its workers is writing a
+    part (stopped there, so the timing cannot be lost on a fast or a loaded machine): that part's
+    task is lost mid-write and has to run again elsewhere."""
     def watch() -> None:
         deadline = time.monotonic() + deadline_s
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not done.is_set():
             if out.is_dir() and (path := _writer_on(node, out)) is not None:
                 seen.append(path)
                 c.remove_node(node, allow_graceful=False)
                 return
             time.sleep(0.005)
 
+    done = threading.Event()
     thread = threading.Thread(target=watch, daemon=True)
+    thread.done = done
     thread.start()
     return thread
 
@@ -117,6 +133,7 @@ def test_a_node_lost_mid_part_finishes_without_resume_same_bytes(tmp_path, tiny_
     seen: list[Path] = []
     watcher = _remove_when_writing(cluster, nodes[1], out, seen)
     remote = relabel(_config(inputs, out, tiny_translator, "ray", address=cluster.address))
+    watcher.done.set()
     watcher.join(timeout=5)
     assert seen, "no part was being written on the removed node"
     assert not any(n["Alive"] for n in ray.nodes() if n["NodeID"] == nodes[1].node_id)
@@ -142,6 +159,7 @@ def test_every_node_lost_ends_with_one_line_then_resume_is_identical(
     with pytest.raises(RelabelError, match="no live Ray node") as err:
         relabel(_config(inputs, out, tiny_translator, "ray", address=cluster.address))
     took = time.monotonic() - started
+    watcher.done.set()
     watcher.join(timeout=5)
     assert seen and "\n" not in str(err.value) and "--resume" in str(err.value)
     # health checks (1.5 s here) + NO_NODE_TIMEOUT_S, with room for a loaded machine

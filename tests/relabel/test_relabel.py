@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -397,7 +398,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
 
 
 def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, list[int]]:
-    """Start ``sketchify relabel args``; once ``ready()`` is true, its pool workers: the
+    """Start ``sketchify relabel args``; once ``ready(proc)`` is true, its pool workers: the
     forkserver's children (the resource tracker is another child of main)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
@@ -406,7 +407,7 @@ def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, lis
     deadline = time.monotonic() + 120
     workers: list[int] = []
     while time.monotonic() < deadline and proc.poll() is None and not workers:
-        if ready():
+        if ready(proc):
             servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
             workers = [w for p in servers for w in descendants(p)]
         time.sleep(0.01)
@@ -436,7 +437,7 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
     def long_part() -> list[Path]:
         return sorted(out.glob(part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"))
 
-    proc, workers = _relabel_with_workers(args, lambda: bool(long_part()))
+    proc, workers = _relabel_with_workers(args, lambda _: bool(long_part()))
     assert workers and proc.poll() is None
     # the worker writing it: an idle one's death loses nothing, and the job may rightly end 0
     writing = [pid for path in long_part() for pid in holding(workers, path)]
@@ -447,6 +448,23 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
     assert len(list(open_shards(out))) == episodes
+
+
+def _stop_writers(main_pid: int, attempts: list[Path]) -> list[int]:
+    """SIGSTOP the pool workers of ``main_pid`` that hold one of ``attempts`` (a part's attempt
+    files) open, when that file is still there afterwards (the part is then unfinished); the
+    pids stopped, or none (and none left stopped)."""
+    servers = [p for p in descendants(main_pid) if b"forkserver" in cmdline(p)]
+    workers = [w for p in servers for w in descendants(p)]
+    for path in attempts:
+        if writers := holding(workers, path):
+            for pid in writers:
+                os.kill(pid, signal.SIGSTOP)
+            if path.exists():
+                return writers
+            for pid in writers:
+                os.kill(pid, signal.SIGCONT)
+    return []
 
 
 @pytest.mark.slow
@@ -464,19 +482,29 @@ def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    # Once the short part is done, its worker is idle.
-    proc, workers = _relabel_with_workers(args, (out / "shard-000001.tar").exists)
-    assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
-    for pid in workers:  # the idle one and the busy one
-        os.kill(pid, signal.SIGKILL)
+    # The long part's worker is stopped (SIGSTOP) mid-write, so that it cannot finish however
+    # the machine is loaded (it once did, its result on its way as the workers were killed);
+    # once the short part is done, the other worker is idle.
+    long_part = part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"
+    frozen: list[int] = []
+
+    def long_part_frozen(proc: subprocess.Popen) -> bool:
+        if not frozen:
+            frozen.extend(_stop_writers(proc.pid, sorted(out.glob(long_part))))
+        return bool(frozen) and (out / "shard-000001.tar").exists()
+
+    proc, workers = _relabel_with_workers(args, long_part_frozen)
     try:
+        assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
+        assert not (out / "shard-000000.tar").exists()
+        for pid in workers:  # the idle one and the busy (stopped) one
+            os.kill(pid, signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
     finally:
-        proc.kill()  # a hung job must not outlive the test
-    if proc.returncode == 0 and (out / "shard-000000.tar").exists():
-        # seen once with the whole suite on two busy cores: the long part's result was already
-        # on its way to the main process when the workers were killed, so the job rightly ended
-        pytest.skip("the long part ended before the kill (machine under load)")
+        proc.kill()  # a hung job must not outlive the test, nor a stopped worker
+        for pid in frozen:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
     assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
     assert len(list(open_shards(out))) == 2
