@@ -54,8 +54,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="EfficientNet's total stride (0: the preset's; RT-1's is 32): 16 or 8 keep a "
                         "larger feature map for small images, at more compute")
     p.add_argument("--keypoints", type=int, default=-1, metavar="K",
-                   help="K spatial-softmax keypoints of the 1/8-scale features as one more token per "
+                   help="K spatial-softmax keypoints of the 1/8-scale (--keypoint-stride) features as one more token per "
                         "frame (-1: the preset's; 0: none): where things are, finer than the tokens' map")
+    p.add_argument("--keypoint-stride", type=int, default=0, choices=(0, 4, 8, 16),
+                   help="the scale of the keypoints' feature map (0: the preset's, 8): 4 is 2x finer")
     p.add_argument("--label-sigma", type=float, default=0.0, metavar="BINS",
                    help="HL-Gauss target std in bins for continuous action dims (0: RT-1's one-hot "
                         "cross-entropy)")

@@ -63,7 +63,10 @@ class PolicyConfig:
     # CoordConv (Liu et al. 2018): two channels of pixel x, y in [-1, 1] beside the image, so the
     # convolutions can tell where in the fixed camera's view a thing is, not only what it is.
     coord_channels: bool = False
-    keypoints: int = 0  # spatial-softmax keypoints of the stride-8 features, one token (0: none)
+    keypoints: int = 0  # spatial-softmax keypoints of the stride-``keypoint_stride`` features, one token (0: none)
+    # The scale of the map the keypoints are expectations over: 8 (10 x 10 at 80 px), or 4 (20 x 20:
+    # a cell ~1 cm of the recipe's counter, the precision a placement needs, at little extra cost).
+    keypoint_stride: int = 8
     # Proprioception (LeRobot's observation.state; RT-1 has none): the robot's state vector,
     # standardised with the training data's mean and std, is one more token per frame. The
     # statistics come from the data (like action_dim); empty: no state input.
@@ -102,6 +105,8 @@ class PolicyConfig:
             _fail("d_model", self.d_model, f"must be divisible by heads = {self.heads}")
         if self.keypoints < 0:
             _fail("keypoints", self.keypoints, "must be >= 0")
+        if self.keypoint_stride not in (4, 8, 16):
+            _fail("keypoint_stride", self.keypoint_stride, "must be 4, 8 or 16")
         if self.action_dim < 0:
             _fail("action_dim", self.action_dim, "must be >= 0")
         if not 0.0 <= self.dropout < 1.0:

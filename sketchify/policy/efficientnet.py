@@ -131,7 +131,8 @@ class EfficientNet(nn.Module):
     s = ``output_stride`` (32: the paper's network)."""
 
     def __init__(self, width_mult: float, depth_mult: float, in_channels: int = 3,
-                 film_dim: int | None = None, act: type[nn.Module] = nn.SiLU, output_stride: int = 32) -> None:
+                 film_dim: int | None = None, act: type[nn.Module] = nn.SiLU, output_stride: int = 32,
+                 tap_stride: int = 8) -> None:
         super().__init__()
         if output_stride not in OUTPUT_STRIDES:
             raise ValueError(f"output_stride {output_stride} must be one of {OUTPUT_STRIDES}")
@@ -143,15 +144,26 @@ class EfficientNet(nn.Module):
         )
         self.out_channels = round_channels(HEAD_CHANNELS, width_mult)
         self.head = conv_bn_act(specs[-1].out_channels, self.out_channels, 1, act=act)
-        # The last block at stride 8 (the stem halves, then each stride-2 block): ``forward_tap``
-        # also returns its output, a map 4x finer than the head's at the paper's stride.
-        stride, self.tap_index = 2, 0
+        # ``forward_tap`` also returns the output of the last block at stride ``tap_stride`` (the
+        # stem halves, then each stride-2 block): at 8 a map 4x finer than the head's at the
+        # paper's stride. Finer than 8, the stride-8 map comes beside it, upsampled: the early
+        # block knows where an edge is, the later one which thing it belongs to (an FPN's idea).
+        self.tap_index = self._last_block_at(specs, tap_stride)
+        self.tap_channels = specs[self.tap_index].out_channels
+        self.coarse_index = None
+        if tap_stride < 8:
+            self.coarse_index = self._last_block_at(specs, 8)
+            self.tap_channels += specs[self.coarse_index].out_channels
+        self._init_weights()
+
+    @staticmethod
+    def _last_block_at(specs: list, at: int) -> int:
+        stride, index = 2, 0
         for i, spec in enumerate(specs):
             stride *= spec.stride
-            if stride <= 8:
-                self.tap_index = i
-        self.tap_channels = specs[self.tap_index].out_channels
-        self._init_weights()
+            if stride <= at:
+                index = i
+        return index
 
     def _init_weights(self) -> None:
         for m in self.modules():
@@ -167,7 +179,7 @@ class EfficientNet(nn.Module):
         return self.forward_tap(x, cond)[0]
 
     def forward_tap(self, x: torch.Tensor, cond: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(the head's output, the stride-8 block's output (N, ``tap_channels``, H/8, W/8))."""
+        """(the head's output, the stride-``tap_stride`` map (N, ``tap_channels``, H/s, W/s))."""
         x = self.stem(x)
         tap = x
         for i, block in enumerate(self.blocks):
@@ -177,4 +189,7 @@ class EfficientNet(nn.Module):
                 x = self.films[i](x, cond)
             if i == self.tap_index:
                 tap = x
+            if i == self.coarse_index:
+                coarse = nn.functional.interpolate(x, size=tap.shape[-2:], mode="bilinear", align_corners=False)
+                tap = torch.cat([tap, coarse], dim=1)
         return self.head(x), tap

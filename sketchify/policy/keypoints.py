@@ -3,7 +3,8 @@ encoders): a feature map -> where each of K learned features is strongest, as (x
 
 RT-1's tokens are TokenLearner's weighted averages of a 1/32-scale map: at the CPU recipe's 80 px
 that map is 3 x 3, a cell ~24 cm of counter, and where an object stands has to survive inside
-the features. A keypoint is an expectation over a finer map (1/8 scale, 10 x 10 at 80 px) and
+the features. A keypoint is an expectation over a finer map (1/8 scale, 10 x 10 at 80 px, or
+1/4 with the 1/8 map beside it: ``keypoint_stride``) and
 is continuous, so it can place the hand and the object to a fraction of a cell: the precision a
 grasp needs. The policy gets them as one more token per frame.
 """

@@ -51,6 +51,7 @@ class PolicyNetwork(nn.Module):
         self.efficientnet = EfficientNet(
             cfg.width_mult, cfg.depth_mult, cfg.stem_channels,
             film_dim=cfg.instruction_dim if language else None, output_stride=cfg.output_stride,
+            tap_stride=cfg.keypoint_stride,
         )
         self.to_tokens = nn.Conv2d(self.efficientnet.out_channels, cfg.d_model, 1)
         self.token_learner = TokenLearner(cfg.d_model, cfg.tokens_per_frame)
@@ -108,7 +109,7 @@ class PolicyNetwork(nn.Module):
         if cfg.coord_channels:
             x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
         x = x.contiguous(memory_format=self.memory_format)
-        features, fine = self.efficientnet.forward_tap(x, cond)  # (B*D, C, h, w), (B*D, C8, H/8, W/8)
+        features, fine = self.efficientnet.forward_tap(x, cond)  # (B*D, C, h, w), (B*D, Ck, H/k, W/k)
         tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
         if self.keypoint_token is not None:
             tokens = torch.cat([tokens, self.keypoint_token(fine)[:, None]], dim=1)  # (B*D, S + 1, d_model)

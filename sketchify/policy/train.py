@@ -93,6 +93,7 @@ class TrainConfig:
     view: tuple[float, ...] = ()  # (x0, y0, side) of the image the policy sees (empty: the preset's)
     output_stride: int = 0  # EfficientNet's total stride (0: the preset's)
     keypoints: int = -1  # spatial-softmax keypoints, one more token per frame (-1: the preset's; 0: none)
+    keypoint_stride: int = 0  # the scale of their map, 4, 8 or 16 (0: the preset's)
     # HL-Gauss targets (Imani & White 2018; Farebrother et al. 2024): a continuous dimension's
     # target is a Gaussian of this many bins' std around its bin instead of the bin alone, so a
     # prediction one bin off costs less than one 100 bins off. 0: RT-1's one-hot cross-entropy.
@@ -340,7 +341,8 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
                                            view=tuple(cfg.view) or PRESETS[cfg.preset].view,
                                            goal_view=goal_view,
                                            output_stride=cfg.output_stride or PRESETS[cfg.preset].output_stride,
-                                           keypoints=PRESETS[cfg.preset].keypoints if cfg.keypoints < 0 else cfg.keypoints))
+                                           keypoints=PRESETS[cfg.preset].keypoints if cfg.keypoints < 0 else cfg.keypoints,
+                                           keypoint_stride=cfg.keypoint_stride or PRESETS[cfg.preset].keypoint_stride))
     return network, tokenizer
 
 

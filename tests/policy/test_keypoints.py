@@ -57,3 +57,23 @@ def test_train_policy_refuses_a_negative_keypoint_count_other_than_the_presets(t
     code = main(["train-policy", "--shards", str(tmp_path), "--out", str(tmp_path / "run"), "--keypoints", "-2"])
     assert code != 0
     assert "keypoints = -2" in capsys.readouterr().err
+
+
+def test_keypoints_at_stride_4_see_a_map_twice_as_fine_with_the_stride_8_map_beside_it():
+    coarse = PolicyNetwork(resolve_config("sim", history=1, image_size=64, action_dim=3, keypoints=4))
+    fine_cfg = resolve_config("sim", history=1, image_size=64, action_dim=3, keypoints=4, keypoint_stride=4)
+    fine = PolicyNetwork(fine_cfg)
+    x = torch.randn(2, fine.efficientnet.stem[0].in_channels, 64, 64)
+    _, tap8 = coarse.efficientnet.forward_tap(x)
+    _, tap4 = fine.efficientnet.forward_tap(x)
+    assert tap8.shape[-2:] == (8, 8) and tap4.shape[-2:] == (16, 16)
+    # the stride-4 block's channels, then the stride-8 block's upsampled
+    assert tap4.shape[1] == fine.efficientnet.tap_channels > tap8.shape[1] == coarse.efficientnet.tap_channels
+    frames = torch.randint(0, 256, (2, 1, 64, 64, 3), dtype=torch.uint8)
+    goal = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    assert fine(frames, goal).shape == (2, 1, 4 * 3, fine_cfg.action_bins)
+    # the key round-trips, older checkpoints (no key) keep stride 8, other strides are refused
+    assert PolicyConfig.from_dict(fine_cfg.to_dict()) == fine_cfg
+    assert PolicyConfig.from_dict({"goal": "sketch"}).keypoint_stride == 8
+    with pytest.raises(PolicyError, match="keypoint_stride = 2"):
+        PolicyConfig(keypoint_stride=2)
