@@ -80,6 +80,10 @@ class PolicyNetwork(nn.Module):
         faster on CPU than NCHW (benchmarks/policy_bench.py); only strides change, not values."""
         self.memory_format = memory_format
         self.to(memory_format=memory_format)
+        # The action queries are 4-D but no image: channels-last gave them strides that their
+        # gradients do not have, and DDP warned at every run ("Grad strides do not match bucket
+        # view strides"). The same values, in the default layout.
+        self.action_queries.data = self.action_queries.data.clone(memory_format=torch.contiguous_format)
 
     def forward(self, frames: torch.Tensor, goal: torch.Tensor | None = None,
                 instruction: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:

@@ -41,6 +41,7 @@ class Recipe:
     image_size: int = 80
     view: tuple[float, float, float] | None = (0.28, 0.33, 0.62)
     keypoints: int = 16
+    keypoint_stride: int = 0  # 0: the preset's (8)
     chunk: int = 0  # 0: the preset's
     precision: str = "fp32"
     batch_size: int = 32  # windows per step over all ranks (0: the preset's per rank)
@@ -98,6 +99,8 @@ class Recipe:
             argv += ["--history", str(self.history)]
         if self.chunk:
             argv += ["--chunk", str(self.chunk)]
+        if self.keypoint_stride:
+            argv += ["--keypoint-stride", str(self.keypoint_stride)]
         if self.state:
             argv.append("--state")
         if self.crop_scale:
