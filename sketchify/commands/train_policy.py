@@ -26,6 +26,13 @@ def _view(text: str) -> tuple[float, float, float]:
     return (x0, y0, side)
 
 
+def _cameras(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"--cameras {text!r}: expected NAME[,NAME...] or all")
+    return names
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shards", nargs="+", metavar="DIR", default=[],
                    help="relabel output directories (or shard .tar files)")
@@ -49,7 +56,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "so a fixed camera's pixel positions keep their meaning)")
     p.add_argument("--view", type=_view, default=(), metavar="X0,Y0,SIDE",
                    help="the square of the camera image the policy looks at, relative to the image "
-                        "(default: all of it); e.g. a fixed camera's workspace")
+                        "(default: all of it); e.g. a fixed camera's workspace. With several "
+                        "--cameras it applies to the goal camera only; the others are seen whole")
+    p.add_argument("--cameras", type=_cameras, default=(), metavar="NAME[,NAME...]",
+                   help="the shards' cameras the policy sees (relabel's [source] image_topics, named as "
+                        "in obs.<camera>.NNNN.jpg), or 'all'; each camera's frame is tokenised as one "
+                        "camera's, plus a learned camera embedding. Must include the goal camera "
+                        "(default: the goal camera alone, as a one-camera policy)")
     p.add_argument("--output-stride", type=int, default=0, choices=(0, 8, 16, 32),
                    help="EfficientNet's total stride (0: the preset's; RT-1's is 32): 16 or 8 keep a "
                         "larger feature map for small images, at more compute")

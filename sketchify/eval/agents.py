@@ -118,6 +118,11 @@ def load_checkpoint_policy(path: str, threads: int) -> Any:
 
     torch.set_num_threads(threads)
     policy = Policy.load(path)
+    if policy.cfg.cameras:  # a wrong input would act on one camera's frame copied to the others
+        raise EvalError(
+            f"{path}: the policy sees cameras {', '.join(policy.cfg.cameras)}, and the simulator renders one "
+            f"camera; evaluate it offline on shards of those cameras (eval --shards)"
+        )
     if policy.action_tokenizer.dim != ACTION_DIM:
         raise EvalError(
             f"{path}: the policy predicts {policy.action_tokenizer.dim} action dims; the simulator "

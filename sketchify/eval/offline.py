@@ -70,7 +70,7 @@ def goal_style(sample: Any, modality: str) -> str:
     return str((sample.meta.get("goal") or {}).get("kind") or "sketch")
 
 
-def _rollout(policy: Any, goal: np.ndarray | str, frames: list[np.ndarray],
+def _rollout(policy: Any, goal: np.ndarray | str, frames: list[Any],
              states: np.ndarray | None = None) -> np.ndarray:
     """Teacher-forced actions (T, A): the recorded frames (and states, for a policy that takes
     them) in order, one ``act`` each."""
@@ -122,8 +122,15 @@ class _Episode:
         except Exception as err:  # a goal that does not decode: this episode fails
             self.error = f"{shard}: {self.key}: {_reason(err)}"
 
-    def frames(self) -> list[np.ndarray]:
-        return [self.sample.frame_rgb(t) for t in range(len(self.sample))]
+    def frames(self, cameras: tuple[str, ...] = ()) -> list[Any]:
+        """Each step's frame, or for a policy of several ``cameras`` a dict of their frames."""
+        sample = self.sample
+        if not cameras:
+            return [sample.frame_rgb(t) for t in range(len(sample))]
+        missing = [c for c in cameras if c not in sample.views]
+        if missing:
+            raise EvalError(f"{self.shard}: sample {self.key!r} has no camera {missing[0]}, which the policy sees")
+        return [{c: sample.camera_frame_rgb(c, t) for c in cameras} for t in range(len(sample))]
 
 
 def _load(policy: Any, shards: list[Path], max_episodes: int | None) -> list[_Episode]:
@@ -169,7 +176,7 @@ def _episode_rows(policy: Any, episodes: list[_Episode], seed: int, progress: An
                                "goal_style": ep.style, "steps": len(ep.actions)}
         if ep.error is None:
             try:  # a frame that does not decode, or a policy that raises: the others go on
-                frames = ep.frames()
+                frames = ep.frames(policy.cfg.cameras)
                 pred = _rollout(policy, ep.goal, frames, ep.sample.state)
                 j = None if other is None else other[ok.index(ep)]
                 swap = None if j is None else _rollout(policy, ok[j].goal, frames, ep.sample.state)

@@ -8,6 +8,7 @@ checkpoint's metadata. ``action_dim`` comes from the data, so presets leave it a
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,6 +19,7 @@ GOAL_MODALITIES = ("sketch", "image", "language")
 # "bag" (a mean of word vectors) is the encoder of checkpoints saved before this choice existed.
 INSTRUCTION_ENCODERS = ("transformer", "bag")
 INSTRUCTION_HEADS = 4  # the transformer encoder's attention heads
+_CAMERA = re.compile(r"^[A-Za-z0-9_-]+$")  # a shard's camera names (``obs.<camera>.NNNN.jpg``)
 
 # EfficientNet variant -> (width multiplier, depth multiplier, native resolution) (Tan & Le 2019).
 EFFICIENTNET_VARIANTS: dict[str, tuple[float, float, int]] = {
@@ -78,6 +80,11 @@ class PolicyConfig:
     # "transformer" (word order and binding) | "bag" (mean of word vectors, order-blind). A
     # config stored without this key is a bag-of-words policy (from_dict).
     instruction_encoder: str = "transformer"
+    # The cameras whose frames the policy sees (shard ``views``), the goal camera first: each
+    # camera's frame is tokenised as one camera's is (fused with the goal, its own keypoints),
+    # plus a learned embedding of which camera it is. Empty: one camera, the goal camera's frames
+    # (``obs``), which is what every checkpoint written before several cameras means.
+    cameras: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.goal not in GOAL_MODALITIES:
@@ -128,6 +135,11 @@ class PolicyConfig:
             _fail("state_std", self.state_std, f"needs one value per state_mean entry ({len(self.state_mean)})")
         if any(not v > 0 for v in self.state_std):
             _fail("state_std", self.state_std, "every value must be positive")
+        object.__setattr__(self, "cameras", tuple(str(c) for c in self.cameras))
+        if len(self.cameras) == 1:
+            _fail("cameras", self.cameras, "one camera is () (the goal camera's frames), several are listed")
+        if len(set(self.cameras)) != len(self.cameras) or not all(_CAMERA.match(c) for c in self.cameras):
+            _fail("cameras", self.cameras, "must be distinct camera names (letters, digits, '_' and '-')")
 
     @property
     def state_dim(self) -> int:
@@ -135,9 +147,18 @@ class PolicyConfig:
         return len(self.state_mean)
 
     @property
+    def num_cameras(self) -> int:
+        return len(self.cameras) or 1
+
+    @property
+    def camera_tokens(self) -> int:
+        """Tokens of one camera's frame: TokenLearner's, + 1 for the keypoints."""
+        return self.tokens_per_frame + (1 if self.keypoints else 0)
+
+    @property
     def frame_tokens(self) -> int:
-        """Tokens per history step: TokenLearner's, + 1 for the keypoints, + 1 for the state."""
-        return self.tokens_per_frame + (1 if self.keypoints else 0) + (1 if self.state_dim else 0)
+        """Tokens per history step: each camera's, + 1 for the state."""
+        return self.num_cameras * self.camera_tokens + (1 if self.state_dim else 0)
 
     @property
     def stem_channels(self) -> int:
@@ -146,7 +167,10 @@ class PolicyConfig:
         return (3 if self.goal == "language" else 6) + (2 if self.coord_channels else 0)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        if not self.cameras:  # one camera: the JSON (and so the checkpoint's bytes) as before
+            del data["cameras"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:

@@ -12,6 +12,7 @@ same on every run and can be fast-forwarded without decoding a pixel (``skip_bat
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import itertools
 import json
@@ -28,7 +29,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from sketchify.policy.action_tokenizer import ActionTokenizer
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.instruction import instruction_ids
-from sketchify.policy.preprocess import centre_box, crop_resize, random_box, relative_to
+from sketchify.policy.preprocess import centre_box, crop_resize, random_box, relative_to, within
 from sketchify.shards import ShardError, ShardSample, read_shard, shard_paths
 
 
@@ -49,6 +50,7 @@ class WindowConfig:
     state: bool = False  # give each window its frames' state vectors (``state.npy``)
     shift_px: int = 0  # DrQ's random shift of the whole window (TrainConfig.shift_px); 0: none
     goal_view: tuple[float, float, float] = (0.0, 0.0, 1.0)  # PolicyConfig.goal_view
+    cameras: tuple[str, ...] = ()  # PolicyConfig.cameras (the goal camera first); (): ``obs`` alone
 
 
 class DecodedCache:
@@ -151,11 +153,28 @@ class ShardSurvey:
     frame_sizes: dict[tuple[int, int], int]  # episodes with frames of each (height, width)
     goal_view: tuple[float, float, float]  # relabel's [goal] view, the same for every sample
     goal_size: int  # the side in pixels of goals made from a view (0: none was)
+    # Each (camera names, goal camera) the samples have -> the first "shard: sample" with it. A
+    # one-camera sample's camera is named after its topic, as relabel names a listed camera.
+    cameras: dict[tuple[tuple[str, ...], str], str] = dataclasses.field(default_factory=dict)
+    # Per camera of several-camera samples: episodes with frames of each (height, width).
+    camera_sizes: dict[str, dict[tuple[int, int], int]] = dataclasses.field(default_factory=dict)
+
+
+def _sample_cameras(meta: dict[str, Any]) -> tuple[tuple[str, ...], str]:
+    """(camera names, goal camera) of a sample's meta.json."""
+    from sketchify.pipeline import camera_name
+
+    if meta.get("cameras"):
+        return tuple(str(c.get("name")) for c in meta["cameras"]), str(meta.get("goal_camera"))
+    name = camera_name(str((meta.get("image") or {}).get("topic") or ""))
+    return (name,), name
 
 
 def survey(shards: Sequence[Path]) -> ShardSurvey:
     sizes: dict[tuple[int, int], int] = {}
     views: dict[tuple[float, ...], str] = {}
+    cameras: dict[tuple[tuple[str, ...], str], str] = {}
+    camera_sizes: dict[str, dict[tuple[int, int], int]] = {}
     goal_size = 0
     for path in shards:
         _, metas = _shard_arrays(path, "actions.npy")
@@ -164,6 +183,12 @@ def survey(shards: Sequence[Path]) -> ShardSurvey:
             if "height" in image and "width" in image:
                 size = (int(image["height"]), int(image["width"]))
                 sizes[size] = sizes.get(size, 0) + 1
+            cameras.setdefault(_sample_cameras(meta), f"{path}: sample {key!r}")
+            for camera in meta.get("cameras") or ():
+                if "height" in camera and "width" in camera:
+                    counts = camera_sizes.setdefault(str(camera.get("name")), {})
+                    size = (int(camera["height"]), int(camera["width"]))
+                    counts[size] = counts.get(size, 0) + 1
             view = tuple(float(v) for v in (meta.get("goal") or {}).get("view", (0.0, 0.0, 1.0)))
             views.setdefault(view, f"{path}:{key}")
             goal_size = max(goal_size, int((meta.get("goal") or {}).get("size", 0)))
@@ -172,7 +197,34 @@ def survey(shards: Sequence[Path]) -> ShardSurvey:
         raise PolicyError(f"{wb}: its goal shows the view {list(b)} of the frame, {wa}'s {list(a)}: "
                           f"relabel every input with one [goal] view")
     view = next(iter(views), (0.0, 0.0, 1.0))
-    return ShardSurvey(sizes, (view[0], view[1], view[2]), goal_size)
+    return ShardSurvey(sizes, (view[0], view[1], view[2]), goal_size, cameras, camera_sizes)
+
+
+def resolve_cameras(request: Sequence[str], found: ShardSurvey) -> tuple[str, ...]:
+    """The cameras a policy trains on (``PolicyConfig.cameras``) for ``--cameras`` ``request``
+    (names, or ``all``; empty: the goal camera), checked against every sample: each must have
+    them all, with the same goal camera, which goes first. The goal camera alone is ``()``, so
+    such a run is the one-camera run it always was."""
+    if not request or not found.cameras:
+        return ()
+    (_, goal), _ = next(iter(found.cameras.items()))
+    if tuple(request) == ("all",):
+        wanted = [goal] + [c for (cams, _), _ in found.cameras.items() for c in cams]
+    else:
+        if goal not in request:
+            raise PolicyError(f"--cameras {','.join(request)}: must include the goal camera {goal} "
+                              f"(the goal shows its view, fused with its frames)")
+        wanted = [goal, *request]
+    cameras = tuple(dict.fromkeys(wanted))
+    for (cams, sample_goal), where in found.cameras.items():
+        missing = [c for c in cameras if c not in cams]
+        if missing:
+            raise PolicyError(f"{where} has no camera {missing[0]} (its cameras: {', '.join(cams)}); "
+                              f"relabel it with that camera in [source] image_topics, or leave it out of --cameras")
+        if sample_goal != goal:
+            raise PolicyError(f"{where}: its goal camera is {sample_goal}, other samples' {goal}: "
+                              f"train on several cameras with one goal camera")
+    return cameras if len(cameras) > 1 else ()
 
 
 def action_statistics(shards: Sequence[Path]) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -207,21 +259,37 @@ def make_window(sample: ShardSample, t: int, tokenizer: ActionTokenizer, cfg: Wi
     index = np.arange(t - cfg.history + 1, t + 1)
     valid = index >= 0
     index = np.maximum(index, 0)  # the episode start repeats the first frame
-    box = random_box(cfg.crop_scale, rng, cfg.view) if cfg.random_crop else centre_box(cfg.crop_scale, cfg.view)
+    # RT-1's crop, of a whole image; the goal camera's is taken inside the policy's view, the other
+    # cameras' in their whole image (``view`` is a square of the goal camera's picture).
+    crop = random_box(cfg.crop_scale, rng) if cfg.random_crop else centre_box(cfg.crop_scale)
+    box = within(cfg.view, crop)
 
     def decode(data: bytes, what: str) -> np.ndarray:
         return _decode(data, what) if cache is None else cache.get(data, what)
 
-    decoded = {i: crop_resize(decode(sample.obs[i][1], f"{sample.key} frame {i}"), box, cfg.image_size)
-               for i in set(index.tolist())}
+    def window_frames(frames: Sequence[tuple[str, bytes]], box: tuple[float, float, float],
+                      what: str) -> np.ndarray:
+        decoded = {i: crop_resize(decode(frames[i][1], f"{sample.key} {what}{i}"), box, cfg.image_size)
+                   for i in set(index.tolist())}
+        return np.stack([shifted(decoded[i], shift) for i in index])  # (D, S, S, 3) uint8
+
     # Step i's targets are the actions of steps i .. i + C - 1; those past the episode's end are
     # masked out of the loss (``future``), as ACT pads its chunks.
     ahead = index[:, None] + np.arange(cfg.chunk)[None, :]  # (D, C)
     future = ahead < len(sample)
     actions = sample.actions[np.minimum(ahead, len(sample) - 1)]  # (D, C, A)
-    shift = _draw_shift(cfg.shift_px, rng)
+    shift = _draw_shift(cfg.shift_px, rng)  # the same for every camera's frames and the goal
+    if cfg.cameras:
+        missing = [c for c in cfg.cameras if c not in sample.views]
+        if missing:
+            raise PolicyError(f"{sample.key}: no camera {missing[0]} in the shard (its cameras: "
+                              f"{', '.join(sample.views) or 'one, unnamed'})")
+        frames = np.stack([window_frames(sample.views[c], box if k == 0 else crop, f"camera {c} frame ")
+                           for k, c in enumerate(cfg.cameras)], axis=1)  # (D, K, S, S, 3) uint8
+    else:
+        frames = window_frames(sample.obs, box, "frame ")  # (D, S, S, 3) uint8
     item = {
-        "frames": np.stack([shifted(decoded[i], shift) for i in index]),  # (D, S, S, 3) uint8
+        "frames": frames,
         "tokens": tokenizer.tokenize(actions).reshape(len(index), -1),  # (D, C*A) int64
         "valid": valid,  # (D,) bool
         "future": future,  # (D, C) bool
@@ -327,5 +395,6 @@ class ShardWindows(IterableDataset):
 
 
 def collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
-    """Stack the windows into a batch: frames (B, D, S, S, 3) uint8, tokens (B, D, A), ..."""
+    """Stack the windows into a batch: frames (B, D, S, S, 3) uint8 ((B, D, K, S, S, 3) for K
+    cameras), tokens (B, D, A), ..."""
     return {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}

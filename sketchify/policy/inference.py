@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,8 @@ class Policy:
         self.cfg = network.cfg
         self.action_tokenizer = action_tokenizer
         self.device = torch.device(device)
-        self.info = info or {}
+        # ``cameras``: the frames ``act`` needs, by camera name ([]: one camera's frame, an array).
+        self.info = {**(info or {}), "cameras": list(self.cfg.cameras)}
         self._goal: torch.Tensor | None = None
         self._instruction: torch.Tensor | None = None
         self._tokens: deque[torch.Tensor] = deque(maxlen=self.cfg.history)
@@ -57,13 +59,14 @@ class Policy:
     def goal_modality(self) -> str:
         return self.cfg.goal
 
-    def _image(self, image: np.ndarray, what: str, goal: bool = False) -> torch.Tensor:
+    def _image(self, image: np.ndarray, what: str, goal: bool = False, whole: bool = False) -> torch.Tensor:
         image = np.asarray(image)
         if image.ndim == 2 and image.dtype == np.uint8:  # a grey sketch, as the translator writes
             image = np.repeat(image[:, :, None], 3, axis=2)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise PolicyError(f"{what} must be uint8 (H, W, 3) RGB, got {image.dtype} {image.shape}")
-        box = centre_box(self.cfg.crop_scale, self.cfg.view)
+        # ``whole``: a camera other than the goal camera, whose crop is of its whole image (data.py)
+        box = centre_box(self.cfg.crop_scale) if whole else centre_box(self.cfg.crop_scale, self.cfg.view)
         if goal:  # a goal image shows only the goal's view of the frame (relabel's [goal] view)
             box = relative_to(self.cfg.goal_view, box)
         pixels = crop_resize(image, box, self.cfg.image_size)
@@ -85,12 +88,13 @@ class Policy:
             self._goal = self._image(goal, "goal", goal=True)
 
     @torch.inference_mode()
-    def act(self, observation: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
-        """The action (float32 (A,), de-tokenized) for ``observation``, uint8 (H, W, 3) RGB, and
-        the robot's ``state`` (S,) at that frame when the policy was trained with one."""
+    def act(self, observation: np.ndarray | Mapping[str, np.ndarray], state: np.ndarray | None = None) -> np.ndarray:
+        """The action (float32 (A,), de-tokenized) for ``observation``, uint8 (H, W, 3) RGB (a
+        dict of camera name -> such a frame for a policy of several cameras, ``info["cameras"]``),
+        and the robot's ``state`` (S,) at that frame when the policy was trained with one."""
         if self._goal is None and self._instruction is None:
             raise PolicyError("call reset(goal) before act(observation)")
-        frame = self._image(observation, "observation")[:, None]  # (1, 1, S, S, 3)
+        frame = self._frame(observation)  # (1, 1, S, S, 3) or (1, 1, K, S, S, 3)
         state_t = None
         if self.cfg.state_dim:
             if state is None:
@@ -110,3 +114,16 @@ class Policy:
         for age, probs in enumerate(reversed(self._chunks)):  # the chunk made ``age`` steps ago
             ensemble += math.exp(-self.ensemble_decay * age) * probs[age]
         return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())
+
+    def _frame(self, observation: np.ndarray | Mapping[str, np.ndarray]) -> torch.Tensor:
+        cameras = self.cfg.cameras
+        if not cameras:
+            if isinstance(observation, Mapping):
+                raise PolicyError("this policy sees one camera: act(observation) takes its frame, not a dict")
+            return self._image(observation, "observation")[:, None]  # (1, 1, S, S, 3)
+        if not isinstance(observation, Mapping) or set(observation) != set(cameras):
+            got = sorted(observation) if isinstance(observation, Mapping) else "one array"
+            raise PolicyError(f"this policy sees cameras {', '.join(cameras)}: act(observation) takes a dict "
+                              f"of their frames, got {got}")
+        frames = [self._image(observation[c], f"observation {c}", whole=k > 0) for k, c in enumerate(cameras)]
+        return torch.stack(frames, dim=1)[:, None]  # (1, 1, K, S, S, 3)

@@ -28,7 +28,8 @@ def pixels_to_input(images: torch.Tensor) -> torch.Tensor:
 class PolicyNetwork(nn.Module):
     """``forward(frames, goal=None, instruction=None, state=None) -> logits (B, D, C * A, bins)``.
 
-    frames: uint8 (B, D, H, W, 3) history, oldest first; goal: uint8 (B, H, W, 3) for sketch and
+    frames: uint8 (B, D, H, W, 3) history, oldest first, or (B, D, K, H, W, 3) for a policy of K
+    cameras (``cfg.cameras``, in that order); goal: uint8 (B, H, W, 3) for sketch and
     image goals; instruction: int64 (B, words) hashed word ids for language goals; state: float
     (B, D, S) robot state per frame, when the config has state statistics (one more token per
     frame, from a small MLP of the standardised state).
@@ -58,6 +59,12 @@ class PolicyNetwork(nn.Module):
         self.keypoint_token = (
             KeypointToken(self.efficientnet.tap_channels, cfg.keypoints, cfg.d_model) if cfg.keypoints else None
         )
+        # Which camera a token came from (several cameras only, so a one-camera network has
+        # the parameters, and draws the initial weights, it always had).
+        self.camera_embedding = None
+        if cfg.cameras:
+            self.camera_embedding = nn.Parameter(torch.zeros(cfg.num_cameras, 1, cfg.d_model))
+            nn.init.normal_(self.camera_embedding, std=0.02)
         self.state_token = None
         if cfg.state_dim:
             self.state_token = nn.Sequential(
@@ -88,32 +95,42 @@ class PolicyNetwork(nn.Module):
     def encode(self, frames: torch.Tensor, goal: torch.Tensor | None = None,
                instruction: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
         """Tokens of each frame, fused with the goal (and its state token):
-        (B, D, H, W, 3) -> (B, D, S, d_model), S = ``cfg.frame_tokens``.
+        (B, D, H, W, 3), or (B, D, K, H, W, 3) for K = ``len(cfg.cameras)`` cameras,
+        -> (B, D, S, d_model), S = ``cfg.frame_tokens`` (camera major, then the state's).
 
         A frame's tokens depend on that frame, its state and the goal only, so inference caches them.
         """
         cfg = self.cfg
         b, d = frames.shape[:2]
-        x = pixels_to_input(frames)  # (B, D, 3, H, W)
+        k = cfg.num_cameras
+        if cfg.cameras:
+            if frames.ndim != 6 or frames.shape[2] != k:
+                raise PolicyError(f"this policy sees {k} cameras ({', '.join(cfg.cameras)}): frames must be "
+                                  f"(B, D, {k}, H, W, 3), got {tuple(frames.shape)}")
+            frames = frames.flatten(1, 2)  # (B, D*K, H, W, 3): every camera's frame through one trunk
+        n = d * k  # images per window
+        x = pixels_to_input(frames)  # (B, n, 3, H, W)
         cond = None
         if self.instruction is not None:
             if instruction is None:
                 raise PolicyError("language goals need instruction ids")
-            cond = self.instruction(instruction).repeat_interleave(d, dim=0)  # (B*D, E)
+            cond = self.instruction(instruction).repeat_interleave(n, dim=0)  # (B*n, E)
         else:
             if goal is None:
                 raise PolicyError(f"{cfg.goal} goals need a goal image")
-            g = pixels_to_input(goal)[:, None].expand(-1, d, -1, -1, -1)  # (B, D, 3, H, W)
-            x = torch.cat([x, g], dim=2)  # (B, D, 6, H, W): early fusion
-        x = x.flatten(0, 1)  # (B*D, 6 or 3, H, W)
+            g = pixels_to_input(goal)[:, None].expand(-1, n, -1, -1, -1)  # (B, n, 3, H, W)
+            x = torch.cat([x, g], dim=2)  # (B, n, 6, H, W): early fusion, every camera with the goal
+        x = x.flatten(0, 1)  # (B*n, 6 or 3, H, W)
         if cfg.coord_channels:
-            x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*D, +2, H, W)
+            x = torch.cat([x, coordinate_channels(x)], dim=1)  # (B*n, +2, H, W)
         x = x.contiguous(memory_format=self.memory_format)
-        features, fine = self.efficientnet.forward_tap(x, cond)  # (B*D, C, h, w), (B*D, Ck, H/k, W/k)
-        tokens = self.token_learner(self.to_tokens(features))  # (B*D, S, d_model)
+        features, fine = self.efficientnet.forward_tap(x, cond)  # (B*n, C, h, w), (B*n, Ck, H/k, W/k)
+        tokens = self.token_learner(self.to_tokens(features))  # (B*n, S, d_model)
         if self.keypoint_token is not None:
-            tokens = torch.cat([tokens, self.keypoint_token(fine)[:, None]], dim=1)  # (B*D, S + 1, d_model)
-        tokens = tokens.view(b, d, -1, cfg.d_model)
+            tokens = torch.cat([tokens, self.keypoint_token(fine)[:, None]], dim=1)  # (B*n, S + 1, d_model)
+        if self.camera_embedding is not None:
+            tokens = tokens.view(b, d, k, -1, cfg.d_model) + self.camera_embedding.to(tokens.dtype)  # (B, D, K, S, d)
+        tokens = tokens.reshape(b, d, -1, cfg.d_model)  # (B, D, K*S, d_model)
         if self.state_token is None:
             return tokens
         if state is None or state.shape != (b, d, cfg.state_dim):

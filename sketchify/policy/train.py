@@ -47,6 +47,7 @@ from sketchify.policy.data import (
     action_statistics,
     collate,
     find_shards,
+    resolve_cameras,
     state_statistics,
     survey,
 )
@@ -106,6 +107,10 @@ class TrainConfig:
     # (edges repeated) and cut back at a random offset, the same for its frames and its goal so
     # that early fusion stays pixel-aligned: a camera nudged, not a goal moved. 0: off.
     shift_px: int = 0
+    # The cameras the policy sees (names of the shards' views, or ("all",)); empty: the goal
+    # camera alone, as before several cameras. A new run stores them resolved (``resolve_cameras``:
+    # the goal camera first; the goal camera alone is ()).
+    cameras: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         def bad(key: str, why: str) -> None:
@@ -135,6 +140,11 @@ class TrainConfig:
             bad("keypoints", "must be >= 0, or -1 for the preset's")
         if self.batch_size < 0 or self.lr < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             bad("batch_size" if self.batch_size < 0 else "lr", "must not be negative")
+        object.__setattr__(self, "cameras", tuple(str(c) for c in self.cameras))
+        if "all" in self.cameras and len(self.cameras) > 1:
+            bad("cameras", '"all" stands alone: every camera of the shards')
+        if len(set(self.cameras)) != len(self.cameras):
+            bad("cameras", "names a camera twice")
 
     def resolved(self) -> TrainConfig:
         """Every "auto" default replaced by its value (what the metrics and checkpoint record)."""
@@ -153,7 +163,10 @@ class TrainConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        if not self.cameras:  # one camera: the config echoed (metrics, checkpoints) as before
+            del data["cameras"]
+        return data
 
 
 @dataclass(frozen=True)
@@ -218,8 +231,12 @@ def smoothed_targets(tokens: torch.Tensor, bins: int, sigma: float) -> torch.Ten
 def optimizer_for(network: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.AdamW, list[str]]:
     """AdamW with weight decay on matrices and conv kernels only (not norms, biases, embeddings)."""
     named = [(n, p) for n, p in network.named_parameters() if p.requires_grad]
-    decay = [p for n, p in named if p.ndim >= 2 and "position" not in n and "bag" not in n]
-    no_decay = [p for n, p in named if not (p.ndim >= 2 and "position" not in n and "bag" not in n)]
+
+    def decays(name: str, p: torch.Tensor) -> bool:
+        return p.ndim >= 2 and not any(e in name for e in ("position", "bag", "camera_embedding"))
+
+    decay = [p for n, p in named if decays(n, p)]
+    no_decay = [p for n, p in named if not decays(n, p)]
     groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
     # The optimizer's parameter order is decay then no_decay: names listed the same way.
     ids = {id(p): n for n, p in named}
@@ -342,7 +359,8 @@ def _setup_model(cfg: TrainConfig, ckpt: PolicyCheckpoint | None, shards: list[P
                                            goal_view=goal_view,
                                            output_stride=cfg.output_stride or PRESETS[cfg.preset].output_stride,
                                            keypoints=PRESETS[cfg.preset].keypoints if cfg.keypoints < 0 else cfg.keypoints,
-                                           keypoint_stride=cfg.keypoint_stride or PRESETS[cfg.preset].keypoint_stride))
+                                           keypoint_stride=cfg.keypoint_stride or PRESETS[cfg.preset].keypoint_stride,
+                                           cameras=cfg.cameras))
     return network, tokenizer
 
 
@@ -353,7 +371,7 @@ def _loader(shards: list[Path], tokenizer: ActionTokenizer, pc: PolicyConfig, cf
         shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed,
         instruction_buckets=pc.instruction_buckets, instruction_words=pc.instruction_words,
         cache_mb=cfg.cache_mb, chunk=pc.chunk, state=pc.state_dim > 0, shift_px=cfg.shift_px,
-        goal_view=pc.goal_view,
+        goal_view=pc.goal_view, cameras=pc.cameras,
     )
     dataset = ShardWindows(shards, tokenizer, windows, dist_info.rank, dist_info.world_size,
                            batch_size=cfg.batch_size, skip_batches=start)
@@ -442,6 +460,9 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
     # One pass over the shards' meta.json, only where something needs it (a new model or a
     # checkpoint written before it recorded its shards).
     found = survey(shards) if not (ckpt and ckpt.data) else None
+    if ckpt is None:  # a shard without a requested camera stops the run here, before any step
+        assert found is not None
+        cfg = dataclasses.replace(cfg, cameras=resolve_cameras(cfg.cameras, found))
     network, tokenizer = _setup_model(cfg, ckpt, shards, found)
     network = network.to(dist_info.device)
     optimizer, names = optimizer_for(network, cfg)
@@ -468,14 +489,22 @@ def _prepare(cfg: TrainConfig, resume: bool) -> _Run:
 
 def shard_record(found: ShardSurvey | None, pc: PolicyConfig) -> dict[str, Any]:
     """What the checkpoint records of its shards: the frame size most of their episodes have
-    (eval renders at it by default) and the view the policy cuts from them."""
+    (eval renders at it by default), the view the policy cuts from them and, for several
+    cameras, each camera's frame size."""
     assert found is not None
     sizes = found.frame_sizes
     record: dict[str, Any] = {"view": list(pc.view), "goal_view": list(pc.goal_view), "goal_size": found.goal_size}
     if sizes:
-        record["frame_size"] = list(max(sizes, key=lambda s: (sizes[s], s)))
+        record["frame_size"] = _most_common(sizes)
         record["frame_sizes"] = {f"{h}x{w}": n for (h, w), n in sorted(sizes.items())}
+    if pc.cameras:  # only then, so a one-camera checkpoint's record is as before
+        record["cameras"] = {c: _most_common(found.camera_sizes.get(c) or {}) for c in pc.cameras}
     return record
+
+
+def _most_common(sizes: dict[tuple[int, int], int]) -> list[int] | None:
+    """The [H, W] most episodes have (the larger on a tie); None: no sizes recorded."""
+    return list(max(sizes, key=lambda s: (sizes[s], s))) if sizes else None
 
 
 def _finish(run: _Run) -> None:
