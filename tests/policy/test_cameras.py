@@ -174,6 +174,35 @@ def test_the_checkpoint_records_the_cameras(two_camera_shards, tmp_path):
     assert action.shape == (2,)
 
 
+def test_a_run_of_two_cameras_resumes_bit_for_bit(two_camera_shards, tmp_path):
+    """Stopped after its checkpoint at step 2 and resumed, a two-camera run ends with the
+    uninterrupted run's weights: the cameras come back from the checkpoint, not the flags."""
+    import torch
+
+    from sketchify.policy import TrainConfig, train
+
+    def run(name: str, cameras: tuple[str, ...]) -> TrainConfig:
+        return TrainConfig(shards=(str(two_camera_shards["train"]),), out=str(tmp_path / name), image_size=32,
+                           history=2, steps=4, batch_size=4, lr=3e-3, shuffle_buffer=16, checkpoint_every=2,
+                           precision="fp32", cameras=cameras)
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_3(step: int, _row: object) -> None:
+        if step == 3:  # after the checkpoint at 2
+            raise Stop
+
+    train(run("straight", ("all",)))
+    with pytest.raises(Stop):
+        train(run("resumed", ("all",)), on_step=stop_at_3)
+    train(run("resumed", ()), resume=True)
+    a = load_policy_checkpoint(tmp_path / "straight" / "policy.safetensors")
+    b = load_policy_checkpoint(tmp_path / "resumed" / "policy.safetensors")
+    assert b.step == 4 and b.policy_config.cameras == (FRONT, WRIST)
+    assert all(torch.equal(a.state_dict[k], b.state_dict[k]) for k in a.state_dict)
+
+
 def _run_bytes(shards: Path, out: Path, *extra: str) -> dict[str, str]:
     """sha256 of each file a 2-step run writes into ``out`` (removed first: the path is part of
     the stored config); ``loss.png`` aside (matplotlib's own bytes)."""
@@ -257,3 +286,35 @@ def test_configs_of_one_camera_and_their_checks():
         from sketchify.policy import TrainConfig
 
         TrainConfig(shards=(), out="x", cameras=("all", "front"))
+
+
+def test_each_camera_is_tokenised_as_one_camera_plus_its_embedding():
+    """The tokens of a step of two cameras (with keypoints and a state) are a one-camera network's
+    tokens of each camera's frame, each plus its camera's embedding, then the state token."""
+    import torch
+
+    from sketchify.policy.config import resolve_config
+    from sketchify.policy.network import PolicyNetwork
+
+    one_cfg = resolve_config("tiny", image_size=32, history=2, action_dim=2, keypoints=2,
+                             state_mean=(0.0,), state_std=(1.0,))
+    torch.manual_seed(0)
+    one = PolicyNetwork(one_cfg).eval()
+    two = PolicyNetwork(PolicyConfig.from_dict({**one_cfg.to_dict(), "cameras": [FRONT, WRIST]})).eval()
+    shared = {k: v for k, v in one.state_dict().items() if not k.startswith("transformer.position")}
+    assert two.load_state_dict(shared, strict=False).missing_keys == ["camera_embedding", "transformer.position"]
+    rng = np.random.default_rng(0)
+    frames = torch.from_numpy(rng.integers(0, 256, (1, 2, 2, 32, 32, 3), dtype=np.uint8))  # (B, D, K, H, W, 3)
+    goal = torch.from_numpy(rng.integers(0, 256, (1, 32, 32, 3), dtype=np.uint8))
+    state = torch.zeros(1, 2, 1)
+    with torch.no_grad():
+        tokens = two.encode(frames, goal, state=state)  # (B, D, 2 * (8 + 1) + 1, d_model)
+        per_camera = [one.encode(frames[:, :, k], goal, state=state) for k in range(2)]
+    s = one_cfg.camera_tokens
+    assert tokens.shape == (1, 2, 2 * s + 1, 64) == (1, 2, two.cfg.frame_tokens, 64)
+    for k in range(2):
+        expected = per_camera[k][:, :, :s] + two.camera_embedding[k]
+        torch.testing.assert_close(tokens[:, :, k * s:(k + 1) * s], expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(tokens[:, :, -1], per_camera[0][:, :, -1])  # the state's, once per step
+    with pytest.raises(PolicyError, match=r"frames must be \(B, D, 2, H, W, 3\)"):
+        two.encode(frames[:, :, 0], goal, state=state)
