@@ -179,6 +179,14 @@ def load_optimizer(path: str | Path, optimizer: torch.optim.Optimizer, names: li
     for key, value in tensors.items():
         name, _, field = key.rpartition("/")
         state.setdefault(index[name], {})[field] = value
+    # Each moment in its parameter's memory layout (channels-last conv kernels): as the
+    # uninterrupted run made it (zeros_like), so that a kernel that walks raw memory (fused
+    # AdamW) meets the same layout after a resume.
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    for i, fields in state.items():
+        for field, value in fields.items():
+            if value.shape == params[i].shape:
+                fields[field] = torch.empty_like(params[i], dtype=value.dtype).copy_(value)
     sd = optimizer.state_dict()
     for group, stored in zip(sd["param_groups"], groups, strict=True):
         group.update(stored)

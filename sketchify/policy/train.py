@@ -241,10 +241,10 @@ def optimizer_for(network: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Ada
     # The optimizer's parameter order is decay then no_decay: names listed the same way.
     ids = {id(p): n for n, p in named}
     names = [ids[id(p)] for p in decay + no_decay]
-    # Not fused=True: 1.07-1.2x the samples/s of the sim preset's step on a 2-core EPYC, but a
-    # run resumed from a checkpoint then parts from the uninterrupted one in the last bits from
-    # its second step on (tests/policy/test_train.py), and bit-exact resume is the contract.
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99)), names
+    # fused=True: one kernel for every parameter's update, 1.07-1.2x the samples/s of the sim
+    # preset's step on a 2-core EPYC. It walks raw memory, so a resumed run is bit-exact only
+    # with each moment restored in its parameter's layout (checkpoint.load_optimizer).
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True), names
 
 
 @dataclass(frozen=True)
