@@ -141,8 +141,9 @@ RECIPE = {"history": 1, "image_size": 80, "view": (0.28, 0.33, 0.62), "keypoints
 def recipe_step_shares(steps: int, batch: int = 16, compile_too: bool = False) -> None:
     """The recipe's training step (one rank: batch 16, one thread, fp32, real data loader over
     synthetic 128 px shards with the decoded-frame cache), timed part by part, and side by side
-    with variants of the same model and data: fused AdamW and torch.compile, each with its loss
-    after the same steps (a speed-up must not change what is learned)."""
+    with variants of the same model and data, each with its loss after the same steps (a speed-up
+    must not change what is learned): the baseline is the step as it was before fused AdamW
+    (foreach AdamW); fused AdamW is what train-policy runs now; --ema and torch.compile beside."""
     from sketchify.policy.train import WeightAverage
 
     cfg = resolve_config("sim", action_dim=ACTION_DIM, **RECIPE)
@@ -161,9 +162,9 @@ def recipe_step_shares(steps: int, batch: int = 16, compile_too: bool = False) -
         def run(variant: str) -> tuple[dict[str, float], float]:
             torch.manual_seed(0)
             net = PolicyNetwork(cfg).train()
-            opt = torch.optim.AdamW(net.parameters(), lr=1e-3, fused=variant == "fused AdamW")
+            opt = torch.optim.AdamW(net.parameters(), lr=1e-3, fused=variant != "foreach AdamW")
             model = torch.compile(net) if variant == "torch.compile" else net
-            average = WeightAverage(net, 0.999) if variant == "with --ema" else None
+            average = WeightAverage(net, 0.999) if variant == "fused + --ema" else None
             parts = dict.fromkeys(("encoder", "transformer", "loss", "backward", "optimizer"), 0.0)
             for i, b in enumerate(batches):
                 state = torch.zeros(batch, cfg.history, 9)
@@ -194,13 +195,13 @@ def recipe_step_shares(steps: int, batch: int = 16, compile_too: bool = False) -
         print(f"\n[recipe] sim preset, {cfg.image_size}px, history 1, keypoints 16, state; batch {batch}, "
               f"{torch.get_num_threads()} thread(s), fp32; {steps} timed steps")
         base = None
-        for variant in ("today", "fused AdamW", "with --ema") + (("torch.compile",) if compile_too else ()):
+        for variant in ("foreach AdamW", "fused AdamW", "fused + --ema") + (("torch.compile",) if compile_too else ()):
             t = time.perf_counter()
             parts, loss = run(variant)
             step_s = sum(parts.values()) + data_s
             base = base or step_s
             shares = ", ".join(f"{k} {v / step_s:.0%}" for k, v in parts.items() if v > 0)
-            print(f"  {variant:14s} {batch / step_s:6.1f} samples/s ({base / step_s:.2f}x today), "
+            print(f"  {variant:14s} {batch / step_s:6.1f} samples/s ({base / step_s:.2f}x foreach AdamW), "
                   f"loss after {len(batches)} steps {loss:.4f}; data {data_s / step_s:.0%}, {shares}; "
                   f"run {time.perf_counter() - t:.0f} s")
 
