@@ -54,6 +54,21 @@ def holding(pids: list[int], path: Path) -> list[int]:
     return out
 
 
+def stop_a_writer(pids: list[int], attempts: list[Path]) -> tuple[Path, list[int]] | None:
+    """SIGSTOP those of ``pids`` that hold one of ``attempts`` (a part's attempt files) open, when
+    that file is still there afterwards (its part is then unfinished, and stays so): (the file,
+    the pids stopped), or None (and none left stopped)."""
+    for path in attempts:
+        if writers := holding(pids, path):
+            for pid in writers:
+                os.kill(pid, signal.SIGSTOP)
+            if path.exists():
+                return path, writers
+            for pid in writers:  # it ended between the look and the stop
+                os.kill(pid, signal.SIGCONT)
+    return None
+
+
 def spawned_workers(pid: int) -> list[int]:
     """The multiprocessing spawn children of ``pid`` (not its resource tracker)."""
     return [c for c in _children().get(pid, []) if b"spawn_main" in cmdline(c)]

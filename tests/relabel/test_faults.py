@@ -14,13 +14,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from procs import descendants, holding
+from procs import descendants, stop_a_writer
 from relabel_fixtures import write_recording
 
 from sketchify.relabel import RelabelConfig, relabel
@@ -97,16 +96,8 @@ def _writer_on(node, out: Path) -> Path | None:
     raylet = node.all_processes.get("raylet")
     if not raylet:  # the node is gone (or the cluster shut down)
         return None
-    pids = descendants(raylet[0].process.pid)
-    for path in out.glob("shard-*.tar.part*.*.tmp"):
-        if writers := holding(pids, path):
-            for pid in writers:
-                os.kill(pid, signal.SIGSTOP)
-            if path.exists():  # not yet renamed to the part's name: the part is unfinished
-                return path
-            for pid in writers:  # it ended between the look and the stop
-                os.kill(pid, signal.SIGCONT)
-    return None
+    stopped = stop_a_writer(descendants(raylet[0].process.pid), list(out.glob("shard-*.tar.part*.*.tmp")))
+    return None if stopped is None else stopped[0]
 
 
 def _remove_when_writing(c, nodes: list, out: Path, seen: list, deadline_s: float = 120) -> threading.Thread:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import cmdline, descendants, holding
+from procs import cmdline, descendants, holding, stop_a_writer
 from relabel_fixtures import ACTION_NAMES, action_rows, write_recording
 
 from sketchify.cli import main
@@ -450,23 +450,6 @@ def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
     assert len(list(open_shards(out))) == episodes
 
 
-def _stop_writers(main_pid: int, attempts: list[Path]) -> list[int]:
-    """SIGSTOP the pool workers of ``main_pid`` that hold one of ``attempts`` (a part's attempt
-    files) open, when that file is still there afterwards (the part is then unfinished); the
-    pids stopped, or none (and none left stopped)."""
-    servers = [p for p in descendants(main_pid) if b"forkserver" in cmdline(p)]
-    workers = [w for p in servers for w in descendants(p)]
-    for path in attempts:
-        if writers := holding(workers, path):
-            for pid in writers:
-                os.kill(pid, signal.SIGSTOP)
-            if path.exists():
-                return writers
-            for pid in writers:
-                os.kill(pid, signal.SIGCONT)
-    return []
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(
@@ -490,7 +473,10 @@ def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(
 
     def long_part_frozen(proc: subprocess.Popen) -> bool:
         if not frozen:
-            frozen.extend(_stop_writers(proc.pid, sorted(out.glob(long_part))))
+            servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
+            workers = [w for p in servers for w in descendants(p)]
+            if stopped := stop_a_writer(workers, sorted(out.glob(long_part))):
+                frozen.extend(stopped[1])
         return bool(frozen) and (out / "shard-000001.tar").exists()
 
     proc, workers = _relabel_with_workers(args, long_part_frozen)
