@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -67,6 +68,42 @@ def stop_a_writer(pids: list[int], attempts: list[Path]) -> tuple[Path, list[int
             for pid in writers:  # it ended between the look and the stop
                 os.kill(pid, signal.SIGCONT)
     return None
+
+
+class BlockedBag:
+    """A ROS 2 bag directory whose storage files are FIFOs until ``unblock()``: a worker that
+    reads it waits in open(), holding its part's attempt file open, for as long as the test
+    likes, so that a kill lands mid-part whatever the machine's speed or load (a long bag read
+    while the test watched was sometimes done before the watcher ran). The main process never
+    opens a bag directory's storage files (it plans from metadata.yaml and fingerprints only
+    regular files), so nothing else blocks."""
+
+    def __init__(self, bag: Path, keep: Path):
+        self.bag, self.keep = bag, keep
+        keep.mkdir(parents=True, exist_ok=False)
+        for f in sorted(bag.iterdir()):
+            if f.name != "metadata.yaml":
+                os.replace(f, keep / f.name)  # a rename keeps the bytes and the mtime
+                os.mkfifo(f)
+
+    def unblock(self) -> None:
+        """The real files back in place (a process still waiting on a FIFO waits on: kill it
+        first)."""
+        for f in sorted(self.keep.iterdir()):
+            os.unlink(self.bag / f.name)
+            os.replace(f, self.bag / f.name)
+
+
+def pool_workers(pid: int) -> list[int]:
+    """The workers of ``pid``'s forkserver pool (the resource tracker is another child)."""
+    servers = [p for p in descendants(pid) if b"forkserver" in cmdline(p)]
+    return [w for p in servers for w in descendants(p)]
+
+
+def kill_all(pids: list[int]) -> None:
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
 
 
 def spawned_workers(pid: int) -> list[int]:

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import cmdline, descendants, holding, stop_a_writer
+from procs import BlockedBag, cmdline, descendants, holding, kill_all, pool_workers
 from relabel_fixtures import ACTION_NAMES, action_rows, write_recording
 
 from sketchify.cli import main
@@ -242,14 +240,13 @@ def test_workers_1_and_2_identical_and_webdataset_reads_exact(
 
 
 @pytest.mark.slow
-def test_kill_9_then_resume_is_byte_identical(
-    six_recordings, tmp_path, tiny_translator, long_ros2_bag
-):
-    # one long recording keeps a worker busy for a second or more, so the kill lands inside the
-    # run even when the test's own polling is starved (six short ones could all finish first)
-    shutil.copytree(long_ros2_bag, six_recordings / "a-long")
+def test_kill_9_then_resume_is_byte_identical(six_recordings, tmp_path, tiny_translator):
+    write_recording(six_recordings, "a-long", "ros2", seed=1, n=4)
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     assert _run([six_recordings], clean, tiny_translator, episodes_per_shard=1) == 0
+    # a-long's worker waits on it until the kill: the kill lands inside the run however fast
+    # the other parts go (a long bag, read while the test watched, was sometimes done first)
+    blocked = BlockedBag(six_recordings / "a-long", tmp_path / "kept")
     args = ["relabel", str(six_recordings), str(killed), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(
@@ -274,6 +271,7 @@ def test_kill_9_then_resume_is_byte_identical(
     assert not left, [cmdline(p)[:80] for p in left]
     listed = [e["name"] for e in read_manifest(killed)["shards"]]
     assert 1 <= len(listed) < 7, "kill landed outside the run; the test proved nothing"
+    blocked.unblock()  # the same bytes and mtime as the clean run read
     # Resumed with one worker: the bytes depend on neither the kill nor the worker count.
     result = _cli(*[a if a != "2" else "1" for a in args], "--resume")
     assert result.returncode == 0, result.stderr
@@ -397,101 +395,87 @@ def test_ctrl_c_stops_cleanly(tmp_path, tiny_translator):
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
-def _relabel_with_workers(args: list[str], ready) -> tuple[subprocess.Popen, list[int]]:
-    """Start ``sketchify relabel args``; once ``ready(proc)`` is true, its pool workers: the
-    forkserver's children (the resource tracker is another child of main)."""
+def _relabel_until(args: list[str], ready) -> subprocess.Popen:
+    """``sketchify relabel args``, once ``ready(proc)`` is true (or the run ended, or 120 s)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "sketchify", *args], cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1"},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     deadline = time.monotonic() + 120
-    workers: list[int] = []
-    while time.monotonic() < deadline and proc.poll() is None and not workers:
-        if ready(proc):
-            servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
-            workers = [w for p in servers for w in descendants(p)]
+    while time.monotonic() < deadline and proc.poll() is None and not ready(proc):
         time.sleep(0.01)
-    return proc, workers
+    return proc
+
+
+def _blocked_first_part(inp: Path, tmp_path: Path) -> tuple[BlockedBag, str]:
+    """``inp/a-long``, the plan's first recording (shard 0), a ROS 2 bag whose worker waits on it
+    (a directory is never read ahead by the main process: a worker reads it); the glob of its
+    part's attempt files (a part is written under an attempt name, renamed once whole)."""
+    write_recording(inp, "a-long", "ros2", seed=1, n=4)
+    return BlockedBag(inp / "a-long", tmp_path / "kept"), part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"
+
+
+def _writers(proc: subprocess.Popen, out: Path, pattern: str) -> list[int]:
+    """The pool workers of ``proc`` that hold an attempt file matching ``pattern`` open."""
+    workers = pool_workers(proc.pid)
+    return [pid for path in sorted(out.glob(pattern)) for pid in holding(workers, path)]
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(
-    tmp_path, tiny_translator, long_ros2_bag
-):
+def test_a_worker_killed_mid_run_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     inp = tmp_path / "IN"
     inp.mkdir()
-    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it and
-    # streams its 20000 frames into shard-000000's part file for a second or more.
-    shutil.copytree(long_ros2_bag, inp / "a-long")
+    blocked, first_part = _blocked_first_part(inp, tmp_path)
     episodes = 7
     for i in range(episodes - 1):
         write_recording(inp, f"ep{i:02d}", "mcap", seed=i, n=4)
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    # Kill a worker while the long part is being written. (Timed on the first shard written
-    # instead, the kill could land after every part was done under load: the main process,
-    # starved, assembles shards late, and the job then rightly ends with 0.)
-    # (a part is written under an attempt name of its own, renamed to part_name once whole)
-    def long_part() -> list[Path]:
-        return sorted(out.glob(part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"))
-
-    proc, workers = _relabel_with_workers(args, lambda _: bool(long_part()))
-    assert workers and proc.poll() is None
-    # the worker writing it: an idle one's death loses nothing, and the job may rightly end 0
-    writing = [pid for path in long_part() for pid in holding(workers, path)]
-    os.kill((writing or workers)[0], signal.SIGKILL)
-    assert not (out / "shard-000000.tar").exists(), "the long part ended before the kill"
-    _, err = proc.communicate(timeout=60)
+    # the worker writing the blocked part is killed: its part is lost, and the job must say so
+    proc = _relabel_until(args, lambda p: bool(_writers(p, out, first_part)))
+    try:
+        writing = _writers(proc, out, first_part)
+        assert writing and proc.poll() is None
+        os.kill(writing[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()  # a hung job must not outlive the test
+        kill_all(pool_workers(proc.pid))
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
+    assert not (out / "shard-000000.tar").exists()
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    blocked.unblock()
     assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
     assert len(list(open_shards(out))) == episodes
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(
-    tmp_path, tiny_translator, long_ros2_bag
-):
+def test_killing_an_idle_worker_stops_the_job_instead_of_hanging(tmp_path, tiny_translator):
     """An idle pool worker waits for its next part holding the task queue's lock; killed there,
     it must not take the lock to its grave (multiprocessing.Pool's terminate() then hung)."""
     inp = tmp_path / "IN"
     inp.mkdir()
-    # A directory (ROS 2 bag) is never read ahead by the main process: a worker reads it.
-    shutil.copytree(long_ros2_bag, inp / "a-long")  # keeps one worker busy
+    blocked, first_part = _blocked_first_part(inp, tmp_path)  # keeps one worker busy
     write_recording(inp, "b-short", "mcap", seed=0, n=4)
     out = tmp_path / "out"
     args = ["relabel", str(inp), str(out), "--translator", str(tiny_translator),
             "--episodes-per-shard", "1", "--workers", "2", "--no-progress"]  # fmt: skip
-    # The long part's worker is stopped (SIGSTOP) mid-write, so that it cannot finish however
-    # the machine is loaded (it once did, its result on its way as the workers were killed);
-    # once the short part is done, the other worker is idle.
-    long_part = part_name("shard-000000.tar", 0).removesuffix(".tmp") + ".*.tmp"
-    frozen: list[int] = []
-
-    def long_part_frozen(proc: subprocess.Popen) -> bool:
-        if not frozen:
-            servers = [p for p in descendants(proc.pid) if b"forkserver" in cmdline(p)]
-            workers = [w for p in servers for w in descendants(p)]
-            if stopped := stop_a_writer(workers, sorted(out.glob(long_part))):
-                frozen.extend(stopped[1])
-        return bool(frozen) and (out / "shard-000001.tar").exists()
-
-    proc, workers = _relabel_with_workers(args, long_part_frozen)
+    # once the short part is done, the other worker is idle
+    proc = _relabel_until(args, lambda p: bool(_writers(p, out, first_part)) and (out / "shard-000001.tar").exists())
     try:
-        assert len(workers) == 2 and proc.poll() is None, "the long part ended before the kill"
-        assert not (out / "shard-000000.tar").exists()
-        for pid in workers:  # the idle one and the busy (stopped) one
-            os.kill(pid, signal.SIGKILL)
+        workers = pool_workers(proc.pid)
+        assert len(workers) == 2 and proc.poll() is None and _writers(proc, out, first_part)
+        kill_all(workers)  # the idle one and the busy (waiting) one
         _, err = proc.communicate(timeout=60)
     finally:
-        proc.kill()  # a hung job must not outlive the test, nor a stopped worker
-        for pid in frozen:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+        proc.kill()  # a hung job must not outlive the test
+        kill_all(pool_workers(proc.pid))
     assert proc.returncode == 1 and "died" in err and "--resume" in err, err
+    assert not (out / "shard-000000.tar").exists()
+    blocked.unblock()
     assert _cli(*[a if a != "2" else "1" for a in args], "--resume").returncode == 0
     assert len(list(open_shards(out))) == 2
 
