@@ -350,7 +350,8 @@ def report_markdown(study: dict[str, Any]) -> str:
                   f"frames {e['image_size']}x{e['image_size']} px).", ""]
         lines += ["**Verdicts** (simulator, automatic metrics):", ""]
         lines += [f"- {v}" for v in study["verdicts"][suite]] or ["- no pair of policies ran"]
-        lines += ["", *paired_table(rows), "**Per policy** (baselines: expert, noop, random read no goal):", "",
+        lines += ["", *paired_table(rows), "**Per policy**" + (" (baselines: expert, noop, random read no goal):"
+                  if suite == "h1" else " (the baselines run in H1 only):"), "",
                   *_arm_rows(cells), "", *_paper_section(suite, cells, skills)]
         plot_dir = str(Path(e["metrics"]).parent)
         lines += [f"![{suite} success]({plot_dir}/plot_{suite}_success.png) "

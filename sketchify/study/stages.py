@@ -106,15 +106,17 @@ def plan_stages(cfg: StudyConfig) -> list[Stage]:
         return Stage(f"eval-{name}", tuple(argv), lay.eval_dir(name), tuple(f"train-{g}" for g in goals),
                      resume_flag=True, suites=suites)
 
-    # One eval run holds H1, H3 and H4 when they share their skills and cell size (the workers
-    # and their start-up are shared; each checkpoint runs only in its modality's suites); H2 runs
-    # the sketch policy alone, without the baselines (H1 has them on the same scenes).
-    if size.h1_skills == ("move_near",) and size.h1 == size.h3 == size.h4:
-        stages.append(run_eval(("h1", "h3", "h4"), GOALS, ("move_near",), size.h1))
+    # The baselines (expert, noop, random: the ceiling and the floors) run in H1 only. H2-H4 are
+    # paired comparisons between policies on the same scenes, and in H3 and H4 the baselines were
+    # 900 of 1560 episodes (12 of the default study's 98 minutes) that no verdict reads. One eval
+    # run holds H3 and H4 (its workers and their start-up shared; each checkpoint runs only in its
+    # modality's suites).
+    stages.append(run_eval(("h1",), GOALS, size.h1_skills, size.h1))
+    if size.h3 == size.h4:
+        stages.append(run_eval(("h3", "h4"), GOALS, ("move_near",), size.h3, "--no-baselines"))
     else:
-        stages += [run_eval(("h1",), GOALS, size.h1_skills, size.h1),
-                   run_eval(("h3",), ("sketch", "image"), ("move_near",), size.h3),
-                   run_eval(("h4",), ("sketch", "language"), ("move_near",), size.h4)]
+        stages += [run_eval(("h3",), ("sketch", "image"), ("move_near",), size.h3, "--no-baselines"),
+                   run_eval(("h4",), ("sketch", "language"), ("move_near",), size.h4, "--no-baselines")]
     h2_extra = ("--no-baselines", *(("--goal-style", cfg.annotate) if cfg.annotate else ()))
     stages.append(run_eval(("h2",), ("sketch",), size.h2_skills, size.h2, *h2_extra))
     return stages

@@ -31,7 +31,7 @@ def _episode(suite: str, variant: str, seed: int, policy: str, style: str, succe
 
 def _episodes(rng: np.random.Generator) -> dict[str, list[dict]]:
     """H3: the sketch policy succeeds on 10 of 12 scenes, the image policy on 2; elsewhere even."""
-    out: dict[str, list[dict]] = {"h1-h3-h4": [], "h2": []}
+    out: dict[str, list[dict]] = {"h1": [], "h3-h4": [], "h2": []}
     arms = {"h1": [("sketch", "line"), ("image", "image"), ("language", "language"), ("noop", "none")],
             "h3": [("sketch", "line"), ("image", "image")],
             "h4": [("sketch", "line"), ("language", "language")]}
@@ -41,7 +41,7 @@ def _episodes(rng: np.random.Generator) -> dict[str, list[dict]]:
             for i in range(N):
                 for pol, style in arms[suite]:
                     ok = (i < 10) if (suite == "h3" and pol == "sketch") else (i < 2 if suite == "h3" else i % 2 == 0)
-                    out["h1-h3-h4"].append(_episode(suite, v, i, pol, style, ok and pol != "noop",
+                    out["h1" if suite == "h1" else "h3-h4"].append(_episode(suite, v, i, pol, style, ok and pol != "noop",
                                                     float(rng.uniform(2, 20))))
     for i in range(N):
         for style in ("line", "color", "sobel", "freehand"):
@@ -71,7 +71,7 @@ def test_study_json_is_valid_and_points_at_its_runs(study) -> None:
     out, s = study
     assert json.loads((out / "study.json").read_text()) == s
     jsonschema.validate(s, json.loads(SCHEMA.read_text()))
-    assert s["evals"]["h3"]["metrics"] == "eval/h1-h3-h4/metrics.json"
+    assert s["evals"]["h3"]["metrics"] == "eval/h3-h4/metrics.json"
     assert s["evals"]["h2"]["scenarios"] == N and s["evals"]["h4"]["scenarios"] == 3 * N
     assert {c["metrics"][0] for c in s["comparisons"] if c["hypothesis"] == "h2"} == {"eval/h2/metrics.json"}
     assert s["total_minutes"] == len(s["stages"]) * 1.0

@@ -42,7 +42,7 @@ def test_smoke_study_writes_every_output(smoke) -> None:
     study = json.loads((out / "study.json").read_text())
     jsonschema.validate(study, json.loads(SCHEMA.read_text()))
     assert [s["stage"] for s in study["stages"]] == [
-        "record", "relabel", "train-sketch", "train-image", "train-language", "eval-h1-h3-h4", "eval-h2"]
+        "record", "relabel", "train-sketch", "train-image", "train-language", "eval-h1", "eval-h3-h4", "eval-h2"]
     assert not any(s["skipped"] for s in study["stages"])
     # every hypothesis has its paired comparisons, on the metrics the issue names
     pairs = {(c["hypothesis"], c["variant"], c["a"], c["b"]) for c in study["comparisons"]}
@@ -58,6 +58,10 @@ def test_smoke_study_writes_every_output(smoke) -> None:
         "success", "final_rmse_px", "rmse_px", "right_object", "excessive_retry"}
     assert all(c["n"] == 2 for c in study["comparisons"])  # the smoke size's cells, paired
     assert {s: e["scenarios"] for s, e in study["evals"].items()} == {"h1": 2, "h2": 2, "h3": 2, "h4": 6}
+    # the baselines (ceiling and floors) run in H1 only: H2-H4 compare policies
+    ran = {s: {c["policy"] for c in study["cells"] if c["suite"] == s} for s in ("h1", "h3", "h4")}
+    assert ran == {"h1": {"sketch", "image", "language", "expert", "noop", "random"},
+                   "h3": {"sketch", "image"}, "h4": {"sketch", "language"}}
     for g, p in study["policies"].items():
         assert (out / p["path"]).exists() and p["step"] == 10, g
     report = (out / "report.md").read_text()
@@ -76,7 +80,7 @@ def test_a_second_run_skips_every_stage(smoke) -> None:
     before = (out / "study.json").read_text()
     result = _study(out)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert result.stderr.count("skipped") == 7
+    assert result.stderr.count("skipped") == 8
     study = json.loads((out / "study.json").read_text())
     assert all(s["skipped"] for s in study["stages"])
     assert study["comparisons"] == json.loads(before)["comparisons"]
