@@ -110,14 +110,14 @@ AGENTS: dict[str, Callable[[np.random.Generator], Agent]] = {
 }
 
 
-def load_checkpoint_policy(path: str, threads: int) -> Any:
+def load_checkpoint_policy(path: str, threads: int, readout: str = "mode") -> Any:
     """``Policy.load`` with the action layout checked (the simulator speaks RT-1's 11 dims)."""
     import torch
 
     from sketchify.policy.inference import Policy
 
     torch.set_num_threads(threads)
-    policy = Policy.load(path)
+    policy = Policy.load(path, readout=readout)
     if policy.cfg.cameras:  # a wrong input would act on one camera's frame copied to the others
         raise EvalError(
             f"{path}: the policy sees cameras {', '.join(policy.cfg.cameras)}, and the simulator renders one "

@@ -17,6 +17,8 @@ from typing import Any
 from sketchify.errors import UsageError
 
 SUITES = ("h1", "h2", "h3", "h4")
+# ActionTokenizer.decode's readouts (named here too: importing sketchify.policy imports torch)
+READOUTS = ("mode", "mean")
 BASELINE_KINDS = ("expert", "noop", "random")
 NAMED_STYLES = ("line", "color", "sobel", "freehand", "image", "language")
 SKETCH_STYLES = ("line", "color", "sobel", "freehand")
@@ -66,6 +68,9 @@ class EvalConfig:
     image_size: int | None = None
     max_steps: int = 0  # 0: max(2 x expert steps, 40), at most the simulator's MAX_STEPS
     threads: int = 1  # torch threads per worker (part of the identity: float reduction order)
+    # How a checkpoint's token distribution becomes an action (ActionTokenizer.decode): "mode",
+    # RT-1's most likely token, or "mean", the expected bin over the mode's neighbourhood.
+    readout: str = "mode"
     strips: bool = True  # write a rollout strip PNG per episode
     workers: int = 1  # worker processes (not part of the identity: results do not depend on it)
 
@@ -82,6 +87,8 @@ class EvalConfig:
             raise UsageError(f"--image-size {self.image_size}: must be 32..512")
         if self.max_steps < 0:
             raise UsageError(f"--max-steps {self.max_steps}: must be >= 0")
+        if self.readout not in READOUTS:
+            raise UsageError(f"--readout {self.readout!r}: choose from {', '.join(READOUTS)}")
         if self.workers < 1 or self.threads < 1:
             raise UsageError(f"--workers {self.workers} / --threads {self.threads}: must be >= 1")
         style = self.goal_style
@@ -100,6 +107,8 @@ class EvalConfig:
     def identity(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("workers")
+        if self.readout == "mode":  # the readout before there was a choice: old runs resume
+            d.pop("readout")
         d["suites"] = list(self.suites)
         d["skills"] = None if self.skills is None else list(self.skills)
         d["baseline_policies"] = list(self.baseline_policies)

@@ -17,6 +17,8 @@ import numpy as np
 from sketchify.policy.errors import PolicyError
 
 DISCRETE_NAMES = ("mode", "terminate", "terminate_episode")
+READOUTS = ("mode", "mean")  # how a token distribution becomes an action (ActionTokenizer.decode)
+READOUT_WINDOW = 8  # bins either side of the most likely one that ``mean`` averages over
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,26 @@ class ActionTokenizer:
         t = np.asarray(tokens, np.float64)
         centres = low + (t + 0.5) * (high - low) / self.bins
         return np.where(discrete, t, centres).astype(np.float32)
+
+    def decode(self, probs: np.ndarray, readout: str = "mode", window: int = READOUT_WINDOW) -> np.ndarray:
+        """float (A, bins) token distributions -> float32 (A,) actions. ``mode``: the most likely
+        token's bin centre (RT-1). ``mean``: for a continuous dim, the expected bin centre over the
+        bins within ``window`` of the most likely one (renormalised), so the action moves by less
+        than a bin as the distribution shifts, without averaging across two far-apart modes; a
+        discrete dim (a class) always takes its most likely token."""
+        probs = np.asarray(probs, np.float64)
+        mode = probs.argmax(-1)
+        if readout == "mode":
+            return self.detokenize(mode)
+        if readout != "mean":
+            raise PolicyError(f"action readout {readout!r}: expected one of {', '.join(READOUTS)}")
+        low, high, discrete = self._arrays()
+        k = np.arange(self.bins)
+        near = np.abs(k[None] - mode[:, None]) <= window  # (A, bins)
+        w = np.where(near, probs, 0.0)
+        expected = (w * k[None]).sum(-1) / w.sum(-1)  # a fractional token index
+        centres = low + (expected + 0.5) * (high - low) / self.bins
+        return np.where(discrete, mode, centres).astype(np.float32)
 
     def bin_width(self) -> np.ndarray:
         low, high, _ = self._arrays()

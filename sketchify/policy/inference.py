@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sketchify.policy.action_tokenizer import ActionTokenizer
+from sketchify.policy.action_tokenizer import READOUTS, ActionTokenizer
 from sketchify.policy.checkpoint import load_policy_checkpoint, load_weights
 from sketchify.policy.errors import PolicyError
 from sketchify.policy.instruction import instruction_ids
@@ -33,7 +33,7 @@ from sketchify.policy.preprocess import centre_box, crop_resize, relative_to
 class Policy:
     def __init__(self, network: PolicyNetwork, action_tokenizer: ActionTokenizer,
                  device: str = "cpu", info: dict[str, Any] | None = None,
-                 ensemble_decay: float = 0.5) -> None:
+                 ensemble_decay: float = 0.5, readout: str = "mode") -> None:
         self.network = network.to(device).eval()
         self.cfg = network.cfg
         self.action_tokenizer = action_tokenizer
@@ -46,14 +46,17 @@ class Policy:
         # Token distributions (C, A, K) of the last C chunk predictions, oldest first.
         self._chunks: deque[torch.Tensor] = deque(maxlen=self.cfg.chunk)
         self.ensemble_decay = ensemble_decay
+        if readout not in READOUTS:
+            raise PolicyError(f"action readout {readout!r}: expected one of {', '.join(READOUTS)}")
+        self.readout = readout  # ActionTokenizer.decode: "mode" (RT-1's argmax) or "mean"
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "cpu") -> Policy:
+    def load(cls, path: str | Path, device: str = "cpu", readout: str = "mode") -> Policy:
         ckpt = load_policy_checkpoint(path)
         network = PolicyNetwork(ckpt.policy_config)
         load_weights(path, network, ckpt.state_dict)
         info = {"path": str(path), "step": ckpt.step, "train_config": ckpt.train_config, "data": ckpt.data}
-        return cls(network, ckpt.action_tokenizer, device, info)
+        return cls(network, ckpt.action_tokenizer, device, info, readout=readout)
 
     @property
     def goal_modality(self) -> str:
@@ -106,14 +109,17 @@ class Policy:
         self._tokens.append(tokens)
         logits = self.network.decode(torch.cat(list(self._tokens), dim=1))  # (1, D, C*A, bins)
         if self.cfg.chunk == 1:
-            action_tokens = logits[0, -1].argmax(-1).cpu().numpy()  # (A,)
-            return self.action_tokenizer.detokenize(action_tokens)
+            if self.readout == "mode":
+                return self.action_tokenizer.detokenize(logits[0, -1].argmax(-1).cpu().numpy())
+            return self.action_tokenizer.decode(logits[0, -1].float().softmax(-1).cpu().numpy(), self.readout)
         chunk = logits[0, -1].float().view(self.cfg.chunk, self.cfg.action_dim, -1)  # (C, A, bins)
         self._chunks.append(chunk.softmax(-1))
         ensemble = torch.zeros_like(chunk[0])  # (A, bins)
         for age, probs in enumerate(reversed(self._chunks)):  # the chunk made ``age`` steps ago
             ensemble += math.exp(-self.ensemble_decay * age) * probs[age]
-        return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())
+        if self.readout == "mode":
+            return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())
+        return self.action_tokenizer.decode((ensemble / ensemble.sum(-1, keepdim=True)).cpu().numpy(), self.readout)
 
     def _frame(self, observation: np.ndarray | Mapping[str, np.ndarray]) -> torch.Tensor:
         cameras = self.cfg.cameras

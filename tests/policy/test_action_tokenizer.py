@@ -49,3 +49,24 @@ def test_rejects_nan_and_name_mismatch():
         ActionTokenizer.fit(np.array([[np.nan]]))
     with pytest.raises(PolicyError, match="2 action names for 1 dims"):
         ActionTokenizer.fit(np.zeros((3, 1)), ["a", "b"])
+
+
+def test_mean_readout_moves_by_less_than_a_bin_and_ignores_a_far_mode():
+    tok = ActionTokenizer((0.0, 0.0), (256.0, 2.0), (False, True), ("x", "mode"), bins=256)  # 1.0 per bin
+    probs = np.zeros((2, 256))
+    probs[0, 100], probs[0, 101] = 0.6, 0.4  # between two neighbouring bins
+    probs[1, 1] = 1.0
+    assert tok.decode(probs, "mode")[0] == 100.5  # the most likely bin's centre
+    x, mode = tok.decode(probs, "mean")
+    assert abs(x - (0.6 * 100.5 + 0.4 * 101.5)) < 1e-4 and mode == 1.0  # a class keeps its mode
+    probs[0, 200] = 0.3  # a second mode far away is not averaged in
+    assert abs(tok.decode(probs / probs.sum(-1, keepdims=True), "mean")[0] - x) < 1e-4
+    with pytest.raises(PolicyError, match="readout"):
+        tok.decode(probs, "median")
+
+
+def test_eval_knows_the_tokenizers_readouts():
+    from sketchify.eval.config import READOUTS as EVAL_READOUTS
+    from sketchify.policy.action_tokenizer import READOUTS
+
+    assert EVAL_READOUTS == READOUTS
