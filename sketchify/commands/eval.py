@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--readout", choices=("mode", "mean"), default="mode",
                    help="a checkpoint's action from its token distribution: mode (RT-1's most likely token) "
                         "or mean (the expected bin within a few bins of the mode)")
+    p.add_argument("--ensemble-decay", type=float, default=0.5, metavar="M",
+                   help="a chunked policy's temporal ensemble: the chunk predicted k steps ago weighs "
+                        "exp(-M k) (default 0.5; larger: the newest prediction dominates)")
     p.add_argument("--no-strips", action="store_true", help="do not write rollout strips")
     p.add_argument("--shards", nargs="+", default=None, metavar="OUT",
                    help="offline evaluation on held-out relabel shards instead of the simulator")
@@ -104,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         goal_style=args.goal_style, translator=args.translator,
         baseline_policies=tuple(args.baseline_policy),
         baselines=not args.no_baselines, seed=args.seed, image_size=args.image_size,
-        max_steps=args.max_steps, threads=args.threads, readout=args.readout, strips=not args.no_strips, workers=args.workers,
+        max_steps=args.max_steps, threads=args.threads, readout=args.readout, ensemble_decay=args.ensemble_decay, strips=not args.no_strips, workers=args.workers,
     )
     prepared = prepare(cfg)  # bad input fails here, before the progress bar and any simulation
     with _bar() as bar:

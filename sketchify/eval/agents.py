@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sketchify.eval.config import ENSEMBLE_DECAY
 from sketchify.eval.errors import EvalError
 
 ACTION_DIM = 11
@@ -110,14 +111,14 @@ AGENTS: dict[str, Callable[[np.random.Generator], Agent]] = {
 }
 
 
-def load_checkpoint_policy(path: str, threads: int, readout: str = "mode") -> Any:
+def load_checkpoint_policy(path: str, threads: int, readout: str = "mode", ensemble_decay: float = ENSEMBLE_DECAY) -> Any:
     """``Policy.load`` with the action layout checked (the simulator speaks RT-1's 11 dims)."""
     import torch
 
     from sketchify.policy.inference import Policy
 
     torch.set_num_threads(threads)
-    policy = Policy.load(path, readout=readout)
+    policy = Policy.load(path, readout=readout, ensemble_decay=ensemble_decay)
     if policy.cfg.cameras:  # a wrong input would act on one camera's frame copied to the others
         raise EvalError(
             f"{path}: the policy sees cameras {', '.join(policy.cfg.cameras)}, and the simulator renders one "

@@ -19,6 +19,7 @@ from sketchify.errors import UsageError
 SUITES = ("h1", "h2", "h3", "h4")
 # ActionTokenizer.decode's readouts (named here too: importing sketchify.policy imports torch)
 READOUTS = ("mode", "mean")
+ENSEMBLE_DECAY = 0.5  # Policy's default
 BASELINE_KINDS = ("expert", "noop", "random")
 NAMED_STYLES = ("line", "color", "sobel", "freehand", "image", "language")
 SKETCH_STYLES = ("line", "color", "sobel", "freehand")
@@ -71,6 +72,9 @@ class EvalConfig:
     # How a checkpoint's token distribution becomes an action (ActionTokenizer.decode): "mode",
     # RT-1's most likely token, or "mean", the expected bin over the mode's neighbourhood.
     readout: str = "mode"
+    # ACT's temporal ensemble of a chunked policy: the chunk predicted ``age`` steps ago weighs
+    # exp(-ensemble_decay * age) (the newest weighs 1); larger: the newest prediction dominates.
+    ensemble_decay: float = ENSEMBLE_DECAY
     strips: bool = True  # write a rollout strip PNG per episode
     workers: int = 1  # worker processes (not part of the identity: results do not depend on it)
 
@@ -87,6 +91,8 @@ class EvalConfig:
             raise UsageError(f"--image-size {self.image_size}: must be 32..512")
         if self.max_steps < 0:
             raise UsageError(f"--max-steps {self.max_steps}: must be >= 0")
+        if not 0.0 <= self.ensemble_decay <= 100.0:
+            raise UsageError(f"--ensemble-decay {self.ensemble_decay}: must be in [0, 100]")
         if self.readout not in READOUTS:
             raise UsageError(f"--readout {self.readout!r}: choose from {', '.join(READOUTS)}")
         if self.workers < 1 or self.threads < 1:
@@ -107,8 +113,10 @@ class EvalConfig:
     def identity(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("workers")
-        if self.readout == "mode":  # the readout before there was a choice: old runs resume
+        # the read-out before there was a choice: old runs' identities stay, and they resume
+        if self.readout == "mode" and self.ensemble_decay == ENSEMBLE_DECAY:
             d.pop("readout")
+            d.pop("ensemble_decay")
         d["suites"] = list(self.suites)
         d["skills"] = None if self.skills is None else list(self.skills)
         d["baseline_policies"] = list(self.baseline_policies)

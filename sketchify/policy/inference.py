@@ -51,12 +51,12 @@ class Policy:
         self.readout = readout  # ActionTokenizer.decode: "mode" (RT-1's argmax) or "mean"
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "cpu", readout: str = "mode") -> Policy:
+    def load(cls, path: str | Path, device: str = "cpu", readout: str = "mode", ensemble_decay: float = 0.5) -> Policy:
         ckpt = load_policy_checkpoint(path)
         network = PolicyNetwork(ckpt.policy_config)
         load_weights(path, network, ckpt.state_dict)
         info = {"path": str(path), "step": ckpt.step, "train_config": ckpt.train_config, "data": ckpt.data}
-        return cls(network, ckpt.action_tokenizer, device, info, readout=readout)
+        return cls(network, ckpt.action_tokenizer, device, info, ensemble_decay=ensemble_decay, readout=readout)
 
     @property
     def goal_modality(self) -> str:
@@ -114,12 +114,10 @@ class Policy:
             return self.action_tokenizer.decode(logits[0, -1].float().softmax(-1).cpu().numpy(), self.readout)
         chunk = logits[0, -1].float().view(self.cfg.chunk, self.cfg.action_dim, -1)  # (C, A, bins)
         self._chunks.append(chunk.softmax(-1))
-        ensemble = torch.zeros_like(chunk[0])  # (A, bins)
-        for age, probs in enumerate(reversed(self._chunks)):  # the chunk made ``age`` steps ago
-            ensemble += math.exp(-self.ensemble_decay * age) * probs[age]
+        ensemble = temporal_ensemble(list(self._chunks), self.ensemble_decay)  # (A, bins)
         if self.readout == "mode":
             return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())
-        return self.action_tokenizer.decode((ensemble / ensemble.sum(-1, keepdim=True)).cpu().numpy(), self.readout)
+        return self.action_tokenizer.decode(ensemble.cpu().numpy(), self.readout)
 
     def _frame(self, observation: np.ndarray | Mapping[str, np.ndarray]) -> torch.Tensor:
         cameras = self.cfg.cameras
@@ -133,3 +131,16 @@ class Policy:
                               f"of their frames, got {got}")
         frames = [self._image(observation[c], f"observation {c}", whole=k > 0) for k, c in enumerate(cameras)]
         return torch.stack(frames, dim=1)[:, None]  # (1, 1, K, S, S, 3)
+
+
+def temporal_ensemble(chunks: list[torch.Tensor], decay: float) -> torch.Tensor:
+    """ACT's temporal ensemble: the (C, A, K) token distributions of the last chunk predictions,
+    oldest first -> the (A, K) distribution of the current step's action: what each chunk
+    predicted for this step, weighted exp(-decay * age) (the newest weighs 1), normalised."""
+    ensemble = torch.zeros_like(chunks[-1][0])
+    total = 0.0
+    for age, probs in enumerate(reversed(chunks)):  # the chunk made ``age`` steps ago
+        w = math.exp(-decay * age)
+        ensemble += w * probs[age]
+        total += w
+    return ensemble / total

@@ -236,3 +236,21 @@ def test_seed_reaching_training_scenes_exit_2(tmp_path: Path, capsys: pytest.Cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seed -5" in err[0] and "sim record" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_readout_options_are_part_of_the_result_and_checked(small: list[str], reference: Path, tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture) -> None:
+    """The defaults keep the identity runs had before the options existed (they resume); other
+    settings are another result."""
+    from sketchify.eval.config import EvalConfig
+
+    assert "readout" not in EvalConfig(policy="expert").identity()
+    assert EvalConfig(policy="expert", readout="mean").digest() != EvalConfig(policy="expert").digest()
+    out = tmp_path / "m"
+    assert main(["eval", *small, "--no-baselines", "--readout", "mean", "--ensemble-decay", "0.2",
+                 "--out", str(out)]) == 0
+    assert _metrics(out)["config"]["readout"] == "mean" and _metrics(out)["config"]["ensemble_decay"] == 0.2
+    capsys.readouterr()
+    assert main(["eval", *small, "--ensemble-decay", "-1", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--ensemble-decay -1" in err[0]

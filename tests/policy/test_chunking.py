@@ -2,6 +2,7 @@
 inference; C = 1 stays RT-1 exactly."""
 
 import numpy as np
+import pytest
 import torch
 
 from sketchify.policy import ActionTokenizer, Policy, TrainConfig, train
@@ -75,3 +76,19 @@ def test_sim_preset_builds_with_its_options():
     net = PolicyNetwork(cfg)
     frames = torch.zeros(1, 2, 64, 64, 3, dtype=torch.uint8)
     assert net(frames, torch.zeros(1, 64, 64, 3, dtype=torch.uint8)).shape == (1, 2, 4 * 11, 256)
+
+
+def test_temporal_ensemble_weighs_the_newest_chunk_most():
+    from sketchify.policy.inference import temporal_ensemble
+
+    k = 4
+    one_hot = torch.eye(k)
+    # three chunks of C = 3 steps, 1 dim: each predicted a different token for the current step
+    # (the oldest at its step 2, the middle one at its step 1, the newest at its step 0)
+    chunks = [one_hot[[0, 0, 1]][:, None], one_hot[[0, 2, 0]][:, None], one_hot[[3, 0, 0]][:, None]]
+    even = temporal_ensemble(chunks, 0.0)[0]
+    assert torch.allclose(even, torch.tensor([0.0, 1, 1, 1]) / 3)  # decay 0: a plain mean
+    newest = temporal_ensemble(chunks, 50.0)[0]
+    assert newest.argmax() == 3 and newest.sum().item() == pytest.approx(1.0)
+    w = torch.exp(-0.5 * torch.arange(3.0))
+    assert torch.allclose(temporal_ensemble(chunks, 0.5)[0], torch.stack([0 * w[0], w[2], w[1], w[0]]) / w.sum())
