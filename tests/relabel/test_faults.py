@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from procs import descendants, stop_a_writer
+from procs import descendants, kill_all, stop_a_writer
 from relabel_fixtures import write_recording
 
 from sketchify.relabel import RelabelConfig, relabel
@@ -90,37 +90,50 @@ def _digests(out: Path) -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())}
 
 
-def _writer_on(node, out: Path) -> Path | None:
-    """An attempt file (a part being written) that a worker process of ``node`` has open, with
-    that worker stopped (SIGSTOP) so that the part cannot end before the node is removed."""
+def _writer_on(node, out: Path) -> tuple[Path, list[int]] | None:
+    """An attempt file (a part being written) that a worker process of ``node`` has open, and the
+    workers holding it, stopped (SIGSTOP) so that the part cannot end before the node is removed."""
     raylet = node.all_processes.get("raylet")
     if not raylet:  # the node is gone (or the cluster shut down)
         return None
-    stopped = stop_a_writer(descendants(raylet[0].process.pid), list(out.glob("shard-*.tar.part*.*.tmp")))
-    return None if stopped is None else stopped[0]
+    return stop_a_writer(descendants(raylet[0].process.pid), list(out.glob("shard-*.tar.part*.*.tmp")))
 
 
-def _remove_when_writing(c, nodes: list, out: Path, seen: list, deadline_s: float = 120) -> threading.Thread:
-    """Remove the first of ``nodes`` (SIGKILL of its raylet and workers) seen writing a part,
-    its writer stopped there so that the timing cannot be lost on a fast or a loaded machine:
-    that part's task is lost mid-write and has to run again elsewhere. ``seen`` gets (the
-    attempt file, the node). (Whichever node: Ray need not give every node a part.)"""
+class _Watcher:
+    """A thread that ``watch`` runs in until it returns or ``stop()``."""
 
-    def watch() -> None:
+    def __init__(self, watch) -> None:
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=watch, args=(self.done,), daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join(timeout=5)
+
+
+def _remove_when_writing(c, nodes: list, out: Path, seen: list, deadline_s: float = 120) -> _Watcher:
+    """Remove the first of ``nodes`` seen writing a part, its writer stopped there so that the
+    timing cannot be lost on a fast or a loaded machine: that part's task is lost mid-write and
+    has to run again elsewhere. ``seen`` gets (the attempt file, the node). (Whichever node: Ray
+    need not give every node a part.)
+
+    A lost node's processes all die at once, so the stopped writer is killed with it. Left
+    stopped, it would outlive its raylet (a stopped process never sees the raylet go), and
+    whatever of Ray's asked it something would wait on it."""
+
+    def watch(done: threading.Event) -> None:
         deadline = time.monotonic() + deadline_s
         while time.monotonic() < deadline and not done.is_set():
             for node in nodes if out.is_dir() else ():
-                if (path := _writer_on(node, out)) is not None:
-                    seen.append((path, node))
+                if (found := _writer_on(node, out)) is not None:
+                    seen.append((found[0], node))
+                    kill_all(found[1])
                     c.remove_node(node, allow_graceful=False)
                     return
             time.sleep(0.005)
 
-    done = threading.Event()
-    thread = threading.Thread(target=watch, daemon=True)
-    thread.done = done
-    thread.start()
-    return thread
+    return _Watcher(watch)
 
 
 def _dead(node, timeout_s: float = 30) -> bool:
@@ -143,8 +156,7 @@ def test_a_node_lost_mid_part_finishes_without_resume_same_bytes(tmp_path, tiny_
     seen: list = []
     watcher = _remove_when_writing(cluster, nodes, out, seen)
     remote = relabel(_config(inputs, out, tiny_translator, "ray", address=cluster.address))
-    watcher.done.set()
-    watcher.join(timeout=5)
+    watcher.stop()
     assert seen, "no part was being written on a removed node"
     assert _dead(seen[0][1])
     assert local.exit_code == remote.exit_code == 3
@@ -169,8 +181,7 @@ def test_every_node_lost_ends_with_one_line_then_resume_is_identical(
     with pytest.raises(RelabelError, match="no live Ray node") as err:
         relabel(_config(inputs, out, tiny_translator, "ray", address=cluster.address))
     took = time.monotonic() - started
-    watcher.done.set()
-    watcher.join(timeout=5)
+    watcher.stop()
     assert seen and "\n" not in str(err.value) and "--resume" in str(err.value)
     # health checks (1.5 s here) + NO_NODE_TIMEOUT_S, with room for a loaded machine
     assert took < 60, took
