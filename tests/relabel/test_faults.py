@@ -26,11 +26,13 @@ from sketchify.relabel import RelabelConfig, relabel
 from sketchify.relabel.engines import ray as ray_engine
 from sketchify.relabel.errors import RelabelError
 
-# Opt-in until an intermittent hang of this file's multi-node cluster (seen on a fresh clone on
-# 2026-12-22: one run in three stopped for minutes) is found: SKETCHIFY_RAY_FAULT_TESTS=1 runs it.
+# Opt-in (SKETCHIFY_RAY_FAULT_TESTS=1): a three-raylet cluster on two cores is slow under load.
+# Quiet, each run passed in ~50 s (3 of 3, 2026-12-22); beside two CPU hogs one took 237 s and
+# the every-node test once missed its 60 s bound. Stopped writers now die with their node
+# (the first suspect for runs that stopped for minutes before).
 pytestmark = pytest.mark.skipif(
     not os.environ.get("SKETCHIFY_RAY_FAULT_TESTS"),
-    reason="Ray multi-node fault tests are opt-in (SKETCHIFY_RAY_FAULT_TESTS=1): an intermittent hang is open",
+    reason="Ray multi-node fault tests are opt-in (SKETCHIFY_RAY_FAULT_TESTS=1): too slow on a loaded 2-core machine",
 )
 ray = pytest.importorskip("ray")
 cluster_utils = pytest.importorskip("ray.cluster_utils")
