@@ -135,12 +135,11 @@ class Policy:
 
 def temporal_ensemble(chunks: list[torch.Tensor], decay: float) -> torch.Tensor:
     """ACT's temporal ensemble: the (C, A, K) token distributions of the last chunk predictions,
-    oldest first -> the (A, K) distribution of the current step's action: what each chunk
-    predicted for this step, weighted exp(-decay * age) (the newest weighs 1), normalised."""
+    oldest first -> (A, K) scores of the current step's tokens: what each chunk predicted for
+    this step, weighted exp(-decay * age) (the newest weighs 1). Not normalised: the argmax and
+    ``ActionTokenizer.decode`` (which renormalises its window) need no more, and the sum is
+    made exactly as before there was a choice of decay, so old results stay bit for bit."""
     ensemble = torch.zeros_like(chunks[-1][0])
-    total = 0.0
     for age, probs in enumerate(reversed(chunks)):  # the chunk made ``age`` steps ago
-        w = math.exp(-decay * age)
-        ensemble += w * probs[age]
-        total += w
-    return ensemble / total
+        ensemble += math.exp(-decay * age) * probs[age]
+    return ensemble

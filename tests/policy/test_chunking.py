@@ -2,7 +2,6 @@
 inference; C = 1 stays RT-1 exactly."""
 
 import numpy as np
-import pytest
 import torch
 
 from sketchify.policy import ActionTokenizer, Policy, TrainConfig, train
@@ -87,8 +86,8 @@ def test_temporal_ensemble_weighs_the_newest_chunk_most():
     # (the oldest at its step 2, the middle one at its step 1, the newest at its step 0)
     chunks = [one_hot[[0, 0, 1]][:, None], one_hot[[0, 2, 0]][:, None], one_hot[[3, 0, 0]][:, None]]
     even = temporal_ensemble(chunks, 0.0)[0]
-    assert torch.allclose(even, torch.tensor([0.0, 1, 1, 1]) / 3)  # decay 0: a plain mean
+    assert torch.allclose(even, torch.tensor([0.0, 1, 1, 1]))  # decay 0: each chunk counts once
     newest = temporal_ensemble(chunks, 50.0)[0]
-    assert newest.argmax() == 3 and newest.sum().item() == pytest.approx(1.0)
+    assert newest.argmax() == 3 and newest[3] == 1.0
     w = torch.exp(-0.5 * torch.arange(3.0))
-    assert torch.allclose(temporal_ensemble(chunks, 0.5)[0], torch.stack([0 * w[0], w[2], w[1], w[0]]) / w.sum())
+    assert torch.allclose(temporal_ensemble(chunks, 0.5)[0], torch.stack([0 * w[0], w[2], w[1], w[0]]))
