@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
         goal_style=args.goal_style, translator=args.translator,
         baseline_policies=tuple(args.baseline_policy),
         baselines=not args.no_baselines, seed=args.seed, image_size=args.image_size,
-        max_steps=args.max_steps, threads=args.threads, readout=args.readout, ensemble_decay=args.ensemble_decay, strips=not args.no_strips, workers=args.workers,
+        max_steps=args.max_steps, threads=args.threads, readout=args.readout,
+        ensemble_decay=args.ensemble_decay, strips=not args.no_strips, workers=args.workers,
     )
     prepared = prepare(cfg)  # bad input fails here, before the progress bar and any simulation
     with _bar() as bar:

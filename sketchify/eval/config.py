@@ -19,7 +19,7 @@ from sketchify.errors import UsageError
 SUITES = ("h1", "h2", "h3", "h4")
 # ActionTokenizer.decode's readouts (named here too: importing sketchify.policy imports torch)
 READOUTS = ("mode", "mean")
-ENSEMBLE_DECAY = 0.5  # Policy's default
+ENSEMBLE_DECAY = 0.5  # Policy's default (sketchify.policy.inference.ENSEMBLE_DECAY)
 BASELINE_KINDS = ("expert", "noop", "random")
 NAMED_STYLES = ("line", "color", "sobel", "freehand", "image", "language")
 SKETCH_STYLES = ("line", "color", "sobel", "freehand")

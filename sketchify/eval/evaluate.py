@@ -49,10 +49,10 @@ def _sha256(path: str) -> str:
         raise EvalError(f"{path}: cannot read the checkpoint: {err.strerror}") from err
 
 
-def _checkpoint_spec(path: str, cfg: EvalConfig, taken: set[str]) -> PolicySpec:
+def _checkpoint_spec(path: str, threads: int, taken: set[str]) -> PolicySpec:
     if not Path(path).exists():
         raise UsageError(f"{path}: no such checkpoint, nor a baseline ({', '.join(AGENTS)})")
-    policy = load_checkpoint_policy(path, cfg.threads, cfg.readout, cfg.ensemble_decay)  # validates: a bad file is a one-line error
+    policy = load_checkpoint_policy(path, threads)  # validates: a bad file is a one-line error
     label = policy.goal_modality
     if label in taken:
         label += "-2"
@@ -65,11 +65,11 @@ def resolve_policies(cfg: EvalConfig) -> list[PolicySpec]:
     if cfg.policy in AGENTS:
         specs.append(PolicySpec(cfg.policy, cfg.policy))
     else:
-        specs.append(_checkpoint_spec(cfg.policy, cfg, set()))
+        specs.append(_checkpoint_spec(cfg.policy, cfg.threads, set()))
     for path in cfg.baseline_policies:
         if path in AGENTS:
             raise UsageError("--baseline-policy takes checkpoints (the baselines run anyway)")
-        specs.append(_checkpoint_spec(path, cfg, {s.label for s in specs}))
+        specs.append(_checkpoint_spec(path, cfg.threads, {s.label for s in specs}))
     if cfg.baselines and specs[0].kind == "checkpoint":
         specs += [PolicySpec(k, k) for k in ("expert", "noop", "random")]
     return specs

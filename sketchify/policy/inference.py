@@ -29,11 +29,13 @@ from sketchify.policy.instruction import instruction_ids
 from sketchify.policy.network import PolicyNetwork
 from sketchify.policy.preprocess import centre_box, crop_resize, relative_to
 
+ENSEMBLE_DECAY = 0.5  # ACT's temporal ensemble: the chunk predicted k steps ago weighs exp(-0.5 k)
+
 
 class Policy:
     def __init__(self, network: PolicyNetwork, action_tokenizer: ActionTokenizer,
                  device: str = "cpu", info: dict[str, Any] | None = None,
-                 ensemble_decay: float = 0.5, readout: str = "mode") -> None:
+                 ensemble_decay: float = ENSEMBLE_DECAY, readout: str = "mode") -> None:
         self.network = network.to(device).eval()
         self.cfg = network.cfg
         self.action_tokenizer = action_tokenizer
@@ -51,7 +53,8 @@ class Policy:
         self.readout = readout  # ActionTokenizer.decode: "mode" (RT-1's argmax) or "mean"
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "cpu", readout: str = "mode", ensemble_decay: float = 0.5) -> Policy:
+    def load(cls, path: str | Path, device: str = "cpu", readout: str = "mode",
+             ensemble_decay: float = ENSEMBLE_DECAY) -> Policy:
         ckpt = load_policy_checkpoint(path)
         network = PolicyNetwork(ckpt.policy_config)
         load_weights(path, network, ckpt.state_dict)
@@ -115,8 +118,6 @@ class Policy:
         chunk = logits[0, -1].float().view(self.cfg.chunk, self.cfg.action_dim, -1)  # (C, A, bins)
         self._chunks.append(chunk.softmax(-1))
         ensemble = temporal_ensemble(list(self._chunks), self.ensemble_decay)  # (A, bins)
-        if self.readout == "mode":
-            return self.action_tokenizer.detokenize(ensemble.argmax(-1).cpu().numpy())
         return self.action_tokenizer.decode(ensemble.cpu().numpy(), self.readout)
 
     def _frame(self, observation: np.ndarray | Mapping[str, np.ndarray]) -> torch.Tensor:

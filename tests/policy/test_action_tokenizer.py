@@ -65,8 +65,10 @@ def test_mean_readout_moves_by_less_than_a_bin_and_ignores_a_far_mode():
         tok.decode(probs, "median")
 
 
-def test_eval_knows_the_tokenizers_readouts():
-    from sketchify.eval.config import READOUTS as EVAL_READOUTS
+def test_eval_knows_the_policys_readouts_and_default_decay():
+    """eval names them without importing torch; they must stay the policy's."""
+    from sketchify.eval import config
     from sketchify.policy.action_tokenizer import READOUTS
+    from sketchify.policy.inference import ENSEMBLE_DECAY
 
-    assert EVAL_READOUTS == READOUTS
+    assert config.READOUTS == READOUTS and config.ENSEMBLE_DECAY == ENSEMBLE_DECAY
